@@ -1,0 +1,1 @@
+"""Sub-commands of the ``warpsky`` CLI (see warpsky.cli)."""
