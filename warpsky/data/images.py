@@ -1,0 +1,91 @@
+"""Lazy photo loading with downscaling, keeping intrinsics consistent.
+
+Photos are opened only when a step asks for one, and JPEGs are decoded at reduced size when the
+target is at least 2x smaller (PIL ``draft``), so that a 1,500-photo collection never sits in RAM
+at full size. Images come back as float32 tensors [H,W,3] in [0,1]; masks as bool [H,W].
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+
+def target_size(width: int, height: int, downscale: float | None = None, max_side: int | None = None) -> tuple[int, int]:
+    """The (width, height) in pixels after dividing by ``downscale`` and/or capping the long side.
+
+    Both options may be given; the smaller result wins. Sizes are rounded to the nearest pixel
+    and are at least 1.
+    """
+    scale = 1.0
+    if downscale is not None:
+        if downscale <= 0:
+            raise ValueError(f"downscale must be > 0, got {downscale}")
+        scale = 1.0 / downscale
+    if max_side is not None:
+        if max_side < 1:
+            raise ValueError(f"max_side must be >= 1, got {max_side}")
+        scale = min(scale, max_side / max(width, height))
+    return max(1, round(width * scale)), max(1, round(height * scale))
+
+
+def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
+    """Intrinsics [3,3] for the image resized from ``src_size`` to ``dst_size`` (width, height).
+
+    With pixel centres at +0.5, a continuous pixel coordinate u maps to u * (W'/W), so fx and cx
+    scale alike (and fy, cy with the heights).
+    """
+    sx = dst_size[0] / src_size[0]
+    sy = dst_size[1] / src_size[1]
+    out = np.array(K, dtype=np.float64, copy=True)
+    out[0, :] *= sx
+    out[1, :] *= sy
+    return out
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of a photo, read from its header only."""
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except FileNotFoundError:
+        raise FileNotFoundError(f"photo {path} does not exist") from None
+    except Exception as exc:
+        raise ValueError(f"cannot read photo {path}: {exc}") from exc
+
+
+def load_image(path: str | os.PathLike, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """Load a photo as float32 [H,W,3] in [0,1], resized to ``size`` = (width, height) if given."""
+    path = Path(path)
+    try:
+        with Image.open(path) as im:
+            if size is not None and im.format == "JPEG":
+                im.draft("RGB", (size[0], size[1]))  # decode at 1/2, 1/4, 1/8 when that is enough
+            im = im.convert("RGB")
+            if size is not None and im.size != tuple(size):
+                im = im.resize(tuple(size), Image.Resampling.LANCZOS if im.width < size[0] else Image.Resampling.BOX)
+            arr = np.asarray(im, dtype=np.float32) / 255.0
+    except FileNotFoundError:
+        raise FileNotFoundError(f"photo {path} does not exist") from None
+    except Exception as exc:
+        raise ValueError(f"cannot read photo {path}: {exc}") from exc
+    return torch.from_numpy(arr.copy())
+
+
+def load_label_map(path: str | os.PathLike, size: tuple[int, int] | None = None) -> np.ndarray:
+    """Load a single-channel label PNG as uint8 [H,W], resized with nearest neighbour."""
+    path = Path(path)
+    try:
+        with Image.open(path) as im:
+            if im.mode not in ("L", "P", "1", "I", "I;16"):
+                raise ValueError(f"label map {path} has mode {im.mode}, expected a one-channel PNG")
+            if size is not None and im.size != tuple(size):
+                im = im.resize(tuple(size), Image.Resampling.NEAREST)
+            return np.asarray(im).astype(np.uint8)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"label map {path} does not exist") from None
+

@@ -1,0 +1,2 @@
+"""Pseudo masks (sky / static / transient) from semantic segmenters; see :mod:`.classes` and
+:mod:`.backends`."""
