@@ -68,6 +68,12 @@ class Appearance:
         d["derived"] = {"sun_rgb": sun_rgb.tolist(), "ambient_rgb": ambient.tolist()}
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "Appearance":
+        """Inverse of :meth:`to_dict` (the derived light is recomputed, not read)."""
+        keys = ("exposure_ev", "white_balance", "gamma", "sky_weights", "sun_elevation", "sun_azimuth", "cloud_cover", "cloud_offset")
+        return cls(**{k: tuple(d[k]) if isinstance(d[k], list) else d[k] for k in keys})
+
 
 #: the fixed appearance of the truth renders in ``truth/reference/``.
 REFERENCE = Appearance()

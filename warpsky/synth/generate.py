@@ -51,8 +51,8 @@ class SynthConfig:
     test_every: int = 8
     supersample: int = 2
     points: int = 4000
-    min_transients: int = 2
-    max_transients: int = 5
+    min_transients: int = 3
+    max_transients: int = 6
 
     def __post_init__(self):
         if self.photos < 2:
@@ -186,22 +186,25 @@ def render_view(cam: dict, app: Appearance, occluders: list[dict], ss: int) -> d
 def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Points on the static surfaces seen by ``cams`` (random rays through random pixels), with
     their colour in the REFERENCE appearance: xyz [M,3] float32, rgb [M,3] in [0,1], M <= count."""
-    per = -(-count // len(cams))
     statics = static_shapes()
-    xyz, rgb = [], []
-    for cam in cams:
-        w, h, K = cam["width"], cam["height"], cam["K"]
-        uv = rng.uniform([0, 0], [w, h], size=(per, 2))
-        dc = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(per)], 1)
-        dc /= np.linalg.norm(dc, axis=1, keepdims=True)
-        R = cam["viewmat"][:3, :3]
-        d = torch.from_numpy(dc @ R).float()
-        o = torch.from_numpy(-R.T @ cam["viewmat"][:3, 3]).float().expand(per, 3).contiguous()
-        t, n, i = cast(statics, o, d)
-        surf = _Surface(statics, None, o, d, t, n, i)
-        keep = surf.hit
-        xyz.append(surf.x[keep])
-        rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[keep])
+    xyz, rgb, found = [], [], 0
+    for _ in range(20):  # rounds until enough rays hit a surface (the others see sky)
+        if found >= count:
+            break
+        per = -(-2 * (count - found) // len(cams))
+        for cam in cams:
+            w, h, K = cam["width"], cam["height"], cam["K"]
+            uv = rng.uniform([0, 0], [w, h], size=(per, 2))
+            dc = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(per)], 1)
+            dc /= np.linalg.norm(dc, axis=1, keepdims=True)
+            R = cam["viewmat"][:3, :3]
+            d = torch.from_numpy(dc @ R).float()
+            o = torch.from_numpy(-R.T @ cam["viewmat"][:3, 3]).float().expand(per, 3).contiguous()
+            t, n, i = cast(statics, o, d)
+            surf = _Surface(statics, None, o, d, t, n, i)
+            xyz.append(surf.x[surf.hit])
+            rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[surf.hit])
+            found += int(surf.hit.sum())
     return torch.cat(xyz)[:count].numpy(), torch.cat(rgb)[:count].numpy()
 
 
@@ -264,9 +267,8 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
     with atomic_dir(out_dir) as tmp:
         for cam in tqdm(cams, desc="rendering photos", unit="photo"):
             app = REFERENCE if cam["name"] == reference_photo else sample_appearance(rng)
-            fwd = cam["viewmat"][2, :3]
-            eye = -cam["viewmat"][:3, :3].T @ cam["viewmat"][:3, 3]
-            occ = sample_transients(rng, eye, fwd, int(rng.integers(cfg.min_transients, cfg.max_transients + 1)))
+            n_occ = int(rng.integers(cfg.min_transients, cfg.max_transients + 1))
+            occ = sample_transients(rng, cam["viewmat"], cam["K"], cam["width"], cam["height"], n_occ)
             out = render_view(cam, app, occ, cfg.supersample)
             name = cam["name"]
             write_png(tmp / "images" / name, out["photo"].numpy())

@@ -136,27 +136,32 @@ def albedo(material: str, x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------- transient occluders
 
 
-def sample_transients(rng: np.random.Generator, cam_pos: np.ndarray, forward: np.ndarray, count: int) -> list[dict]:
-    """``count`` people/cars standing on the ground between a camera and the building.
+def sample_transients(rng: np.random.Generator, viewmat: np.ndarray, K: np.ndarray, width: int, height: int, count: int) -> list[dict]:
+    """``count`` people/cars standing on the ground in view of a camera, in front of the building.
 
-    ``cam_pos`` [3] and ``forward`` [3] (unit viewing direction) in world units. Each occluder
-    is a dict: kind ("person" | "car"), position [x, y] of its foot point, size (height for a
-    person, length for a car), heading (radians, cars), colour (linear RGB albedo).
+    Foot points are ground hits of rays through random pixels of the lower 60 % of the photo,
+    0.8 to 6 units from the camera and outside the building's footprint. ``viewmat`` [4,4]
+    world-to-camera, ``K`` [3,3]. Each occluder is a dict: kind ("person" | "car"), position
+    [x, y] of its foot point, size (height of a person, length of a car), heading (radians,
+    cars), colour (linear RGB albedo).
     """
-    fwd = np.array([forward[0], forward[1]])
-    fwd /= np.linalg.norm(fwd) + 1e-12
-    side = np.array([-fwd[1], fwd[0]])
+    R, t = viewmat[:3, :3], viewmat[:3, 3]
+    eye = -R.T @ t
     out = []
-    while len(out) < count:
-        kind = "car" if rng.random() < 0.3 else "person"
-        dist = rng.uniform(1.0, 3.0)
-        lateral = rng.uniform(-0.45, 0.45) * dist
-        pos = cam_pos[:2] + fwd * dist + side * lateral
-        if abs(pos[0]) < 2.4 and -2.4 < pos[1] < 1.6:  # would stand inside the building or steps
+    for _ in range(200 * max(count, 1)):
+        if len(out) >= count:
+            break
+        u, v = rng.uniform(0.05 * width, 0.95 * width), rng.uniform(0.4 * height, height)
+        d = R.T @ np.array([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], 1.0])
+        if d[2] >= -1e-6:
             continue
-        hsv = (rng.random(), rng.uniform(0.5, 1.0), rng.uniform(0.35, 1.0))
-        colour = _hsv_to_rgb(*hsv)
-        size = rng.uniform(0.45, 0.6) if kind == "person" else rng.uniform(0.8, 1.0)
+        pos = eye[:2] + d[:2] * (-eye[2] / d[2])
+        dist = float(np.linalg.norm(pos - eye[:2]))
+        if not 0.8 <= dist <= 6.0 or (abs(pos[0]) < 2.2 and -2.2 < pos[1] < 1.4):
+            continue
+        kind = "car" if rng.random() < 0.3 else "person"
+        colour = _hsv_to_rgb(rng.random(), rng.uniform(0.5, 1.0), rng.uniform(0.35, 1.0))
+        size = rng.uniform(0.5, 0.75) if kind == "person" else rng.uniform(0.8, 1.0)
         out.append(dict(kind=kind, position=[float(pos[0]), float(pos[1])], size=float(size),
                         heading=float(rng.uniform(0, math.pi)), colour=[float(c) for c in colour]))
     return out
