@@ -12,7 +12,7 @@ import importlib
 import sys
 
 #: sub-command modules under warpsky.commands, in the order ``--help`` lists them.
-COMMANDS = ["demo"]
+COMMANDS = ["demo", "prepare", "generate"]
 
 
 def build_parser() -> argparse.ArgumentParser:

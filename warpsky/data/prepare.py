@@ -1,0 +1,143 @@
+"""Turn a photo folder (posed or not) into a scene folder with pseudo masks and a split.
+
+Input: a folder with a COLMAP model (``sparse/0/`` or ``sparse/``, photos in ``images/``) or a
+folder of unposed photos (or one whose ``images/`` holds them), which is posed by
+:func:`warpsky.data.sfm.run_sfm`. The input folder is never written to.
+
+Output (see :mod:`warpsky.data.scene`): ``images/`` (links to the input photos, or undistorted
+copies when the camera has distortion), ``masks/``, ``sparse/0/`` (PINHOLE), ``split.tsv``,
+``contact_sheet.png`` and ``prepare.json`` (what was done, pixel shares per class).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from tqdm import tqdm
+
+from . import colmap
+from .io import atomic_dir, write_text
+from .scene import mask_name
+from .split import check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
+
+#: at most this many photos go on the contact sheet (evenly spaced over the scene).
+CONTACT_SHEET_PHOTOS = 16
+
+
+def find_model(folder: Path) -> Path | None:
+    """The COLMAP model folder inside ``folder`` (``sparse/0`` or ``sparse``), if any."""
+    for cand in (folder / "sparse" / "0", folder / "sparse"):
+        if cand.is_dir() and any(cand.glob("cameras.*")):
+            return cand
+    return None
+
+
+def prepare_scene(
+    input_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    backend,
+    split: str | os.PathLike | int | list[str] = 8,
+    overwrite: bool = False,
+    sfm_options: dict | None = None,
+) -> dict:
+    """Write the scene folder ``out_dir`` from ``input_dir``; returns the summary dict.
+
+    ``backend``: a pseudo-mask backend (see :func:`warpsky.segment.backends.make_backend`).
+    ``split``: a NeRF-W tsv, k (every k-th photo is test) or a list of test names.
+    """
+    input_dir, out_dir = Path(input_dir).resolve(), Path(out_dir).resolve()
+    if not input_dir.is_dir():
+        raise FileNotFoundError(f"input folder {input_dir} does not exist")
+    if out_dir == input_dir or input_dir in out_dir.parents:
+        raise ValueError(f"the scene folder {out_dir} must lie outside the input folder {input_dir}")
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise FileExistsError(f"{out_dir} exists and is not empty; pass --force to replace it")
+
+    summary: dict = {"input": str(input_dir)}
+    with atomic_dir(out_dir) as tmp:
+        model_dir = find_model(input_dir)
+        image_dir = input_dir / "images" if (input_dir / "images").is_dir() else input_dir
+        if model_dir is None:
+            from .sfm import list_photos, run_sfm
+
+            n_photos = len(list_photos(image_dir))
+            rec = run_sfm(image_dir, tmp / ".sfm", **(sfm_options or {}))
+            model_dir = tmp / ".sfm" / "largest"
+            model_dir.mkdir()
+            rec.write(model_dir)
+            summary.update(posed_by="pycolmap", photos=n_photos, registered=rec.num_reg_images())
+        else:
+            from .sfm import list_photos
+
+            rec = colmap.read_model(model_dir)
+            summary.update(posed_by=f"input model {model_dir}", photos=len(list_photos(image_dir)),
+                           registered=rec.num_reg_images())
+        if colmap.is_distorted(rec):
+            colmap.undistort(model_dir, image_dir, tmp / ".undistorted")
+            shutil.move(str(tmp / ".undistorted" / "images"), str(tmp / "images"))
+            shutil.move(str(tmp / ".undistorted" / "sparse"), str(tmp / "sparse"))
+            shutil.rmtree(tmp / ".undistorted")
+            summary["undistorted"] = True
+        else:
+            (tmp / "sparse" / "0").mkdir(parents=True)
+            rec.write(tmp / "sparse" / "0")
+            for im in rec.images.values():
+                src = image_dir / im.name
+                if not src.is_file():
+                    raise FileNotFoundError(f"photo {src} of the model in {model_dir} is missing")
+                dst = tmp / "images" / im.name
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.symlink(src, dst)
+            summary["undistorted"] = False
+        if (tmp / ".sfm").exists():
+            shutil.rmtree(tmp / ".sfm")
+
+        rec = colmap.read_model(tmp / "sparse" / "0")
+        names = sorted(im.name for im in rec.images.values() if im.has_pose)
+        if isinstance(split, int):
+            split_map = split_every_k(names, split)
+        elif isinstance(split, (str, os.PathLike)):
+            split_map = check_split(read_nerfw_tsv(split), names, str(split))
+        else:
+            split_map = split_from_list(names, split)
+        write_nerfw_tsv(tmp / "split.tsv", {n: split_map[n] for n in names}, dataset=input_dir.name)
+
+        summary.update(segment_photos(tmp, names, backend))
+        summary["test"] = sum(split_map[n] == "test" for n in names)
+        write_text(tmp / "prepare.json", json.dumps(summary, indent=1))
+    return summary
+
+
+def segment_photos(scene_dir: Path, names: list[str], backend) -> dict:
+    """Run ``backend`` on each photo of ``scene_dir/images``, write ``masks/`` and the contact
+    sheet; returns the share of pixels per class over all photos and per photo."""
+    from ..segment.classes import CLASS_NAMES, save_label_map
+    from ..segment.contact import contact_sheet, overlay
+
+    totals = np.zeros(3)
+    per_photo = {}
+    sheet_every = max(1, -(-len(names) // CONTACT_SHEET_PHOTOS))
+    rows, captions = [], []
+    for k, name in enumerate(tqdm(names, desc="pseudo masks", unit="photo")):
+        with Image.open(scene_dir / "images" / name) as im:
+            photo = np.asarray(im.convert("RGB"))
+        labels = backend(photo, name)
+        if labels.shape != photo.shape[:2]:
+            raise ValueError(f"the backend gave a {labels.shape} label map for {name}, which is {photo.shape[:2]}")
+        save_label_map(scene_dir / "masks" / mask_name(name), labels)
+        counts = np.bincount(labels.reshape(-1), minlength=3)[:3]
+        totals += counts
+        per_photo[name] = {c: float(v) for c, v in zip(CLASS_NAMES, counts / labels.size)}
+        if k % sheet_every == 0:
+            thumb = np.asarray(Image.fromarray(photo).resize((max(1, photo.shape[1] * 160 // photo.shape[0]), 160), Image.Resampling.BOX))
+            lab = np.asarray(Image.fromarray(labels).resize(thumb.shape[1::-1], Image.Resampling.NEAREST))
+            rows.append([thumb, overlay(thumb, lab)])
+            captions.append(name)
+    contact_sheet(rows, captions, ["photo", "sky (blue) / static (grey) / transient (red)"],
+                  scene_dir / "contact_sheet.png", thumb_height=160, columns_of_rows=4)
+    return {"pixel_share": {c: float(v) for c, v in zip(CLASS_NAMES, totals / totals.sum())}, "per_photo": per_photo}

@@ -1,0 +1,96 @@
+"""Structure from motion of unposed photos with pycolmap on the CPU.
+
+Feature extraction (SIFT), matching (exhaustive for small sets, vocabulary-tree retrieval for
+large ones) and incremental mapping; the largest model is kept.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .scene import IMAGE_SUFFIXES
+
+#: photo sets up to this size are matched exhaustively (all pairs); larger ones by retrieval.
+EXHAUSTIVE_MAX = 150
+
+
+class SfMError(RuntimeError):
+    """Structure from motion failed (no photos, no model)."""
+
+
+def list_photos(image_dir: str | os.PathLike) -> list[str]:
+    """Photo names (relative paths, sorted) under ``image_dir``."""
+    image_dir = Path(image_dir)
+    if not image_dir.is_dir():
+        raise SfMError(f"photo folder {image_dir} does not exist")
+    names = sorted(str(p.relative_to(image_dir)) for p in image_dir.rglob("*") if p.suffix in IMAGE_SUFFIXES and p.is_file())
+    if not names:
+        raise SfMError(f"{image_dir} holds no photos ({', '.join(IMAGE_SUFFIXES)})")
+    return names
+
+
+def run_sfm(
+    image_dir: str | os.PathLike,
+    work_dir: str | os.PathLike,
+    max_image_size: int = 1600,
+    matcher: str = "auto",
+    vocab_tree: str | os.PathLike | None = None,
+    num_threads: int = -1,
+    seed: int = 0,
+):
+    """Pose the photos in ``image_dir``; returns the largest ``pycolmap.Reconstruction``.
+
+    ``work_dir`` receives the feature database and the models. ``max_image_size``: photos are
+    scaled to this long side for feature extraction (px). ``matcher``: ``exhaustive``,
+    ``vocabtree`` or ``auto`` (exhaustive up to :data:`EXHAUSTIVE_MAX` photos). ``vocab_tree``:
+    a COLMAP vocabulary tree file for ``vocabtree`` (pycolmap fetches its default one when
+    online if none is given).
+    """
+    import pycolmap
+
+    image_dir, work_dir = Path(image_dir), Path(work_dir)
+    names = list_photos(image_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    db = work_dir / "database.db"
+    if db.exists():
+        db.unlink()
+    pycolmap.set_random_seed(seed)
+    if matcher == "auto":
+        matcher = "exhaustive" if len(names) <= EXHAUSTIVE_MAX else "vocabtree"
+    if matcher not in ("exhaustive", "vocabtree"):
+        raise ValueError(f"matcher must be auto, exhaustive or vocabtree, got {matcher!r}")
+
+    stages = tqdm(total=3, desc=f"SfM of {len(names)} photos", unit="stage")
+    stages.set_postfix_str("features")
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.max_image_size = max_image_size
+    extraction.num_threads = num_threads
+    pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    stages.update()
+    stages.set_postfix_str(f"{matcher} matching")
+    if matcher == "exhaustive":
+        pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    else:
+        pairing = pycolmap.VocabTreePairingOptions()
+        if vocab_tree is not None:
+            pairing.vocab_tree_path = str(vocab_tree)
+        pycolmap.match_vocabtree(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+    stages.update()
+    stages.set_postfix_str("incremental mapping")
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = num_threads
+    options.random_seed = seed
+    bar = tqdm(total=len(names), desc="registering photos", unit="photo", leave=False)
+    models = pycolmap.incremental_mapping(db, image_dir, work_dir / "models", options=options,
+                                          next_image_callback=lambda: bar.update())
+    bar.close()
+    stages.update()
+    stages.close()
+    if not models:
+        raise SfMError(f"incremental mapping of {len(names)} photos in {image_dir} found no model "
+                       "(too few matches: photos of one place with overlap are needed)")
+    return max(models.values(), key=lambda r: r.num_reg_images())
