@@ -138,6 +138,6 @@ def segment_photos(scene_dir: Path, names: list[str], backend) -> dict:
             lab = np.asarray(Image.fromarray(labels).resize(thumb.shape[1::-1], Image.Resampling.NEAREST))
             rows.append([thumb, overlay(thumb, lab)])
             captions.append(name)
-    contact_sheet(rows, captions, ["photo", "sky (blue) / static (grey) / transient (red)"],
-                  scene_dir / "contact_sheet.png", thumb_height=160, columns_of_rows=4)
+    contact_sheet(rows, captions, ["photo", "pseudo masks"], scene_dir / "contact_sheet.png", thumb_height=160,
+                  columns_of_rows=4, footer="pseudo masks: sky blue, static grey, transient red")
     return {"pixel_share": {c: float(v) for c, v in zip(CLASS_NAMES, totals / totals.sum())}, "per_photo": per_photo}

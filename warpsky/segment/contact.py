@@ -24,11 +24,13 @@ def contact_sheet(
     path: str | os.PathLike,
     thumb_height: int = 120,
     columns_of_rows: int = 2,
+    footer: str = "",
 ) -> None:
     """Write a PNG grid: each entry of ``rows`` is a list of uint8 [H,W,3] pictures of one photo.
 
     Pictures are scaled to ``thumb_height``; rows are laid out ``columns_of_rows`` side by side;
-    each row is captioned (the photo's name), each column titled.
+    each row is captioned (the photo's name), each column titled; ``footer`` is a line of text
+    under the grid (e.g. the colour legend).
     """
     if not rows:
         raise ValueError("a contact sheet needs at least one row")
@@ -45,7 +47,7 @@ def contact_sheet(
     row_h = thumb_height + cap + pad
     n_cols = min(columns_of_rows, len(thumbs))
     n_rows = -(-len(thumbs) // n_cols)
-    sheet = Image.new("RGB", (row_w * n_cols, row_h * n_rows + cap + pad), (255, 255, 255))
+    sheet = Image.new("RGB", (row_w * n_cols, row_h * n_rows + 2 * (cap + pad)), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
     for c in range(n_cols):
         x = c * row_w + pad
@@ -59,4 +61,5 @@ def contact_sheet(
         for t in row:
             sheet.paste(t, (x, y + cap))
             x += t.width + pad
+    draw.text((pad, sheet.height - cap - pad // 2), footer, fill=(0, 0, 0))
     write_png(path, sheet)

@@ -297,5 +297,6 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
         contact_sheet(rows, [f"{c['name']} ({split[c['name']]})" for c in cams],
                       ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
-                      thumb_height=min(96, cams[0]["height"]), columns_of_rows=2)
+                      thumb_height=min(96, cams[0]["height"]), columns_of_rows=2,
+                      footer="true labels: sky blue, static grey, transient red")
     return out_dir
