@@ -87,6 +87,8 @@ def prepare_scene(
             (tmp / "sparse" / "0").mkdir(parents=True)
             rec.write(tmp / "sparse" / "0")
             for im in rec.images.values():
+                if not im.has_pose:
+                    continue
                 src = image_dir / im.name
                 if not src.is_file():
                     raise FileNotFoundError(f"photo {src} of the model in {model_dir} is missing")
