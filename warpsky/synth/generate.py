@@ -183,16 +183,17 @@ def render_view(cam: dict, app: Appearance, occluders: list[dict], ss: int) -> d
     )
 
 
-def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points on the static surfaces seen by ``cams`` (random rays through random pixels), with
-    their colour in the REFERENCE appearance: xyz [M,3] float32, rgb [M,3] in [0,1], M <= count."""
+    their colour in the REFERENCE appearance: xyz [M,3] float32, rgb [M,3] in [0,1], and the
+    index into ``cams`` of the camera whose ray found each point [M]; M = count."""
     statics = static_shapes()
-    xyz, rgb, found = [], [], 0
+    xyz, rgb, src, found = [], [], [], 0
     for _ in range(20):  # rounds until enough rays hit a surface (the others see sky)
         if found >= count:
             break
         per = -(-2 * (count - found) // len(cams))
-        for cam in cams:
+        for c, cam in enumerate(cams):
             w, h, K = cam["width"], cam["height"], cam["K"]
             uv = rng.uniform([0, 0], [w, h], size=(per, 2))
             dc = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(per)], 1)
@@ -204,15 +205,17 @@ def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tup
             surf = _Surface(statics, None, o, d, t, n, i)
             xyz.append(surf.x[surf.hit])
             rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[surf.hit])
+            src.append(torch.full((int(surf.hit.sum()),), c))
             found += int(surf.hit.sum())
-    return torch.cat(xyz)[:count].numpy(), torch.cat(rgb)[:count].numpy()
+    return torch.cat(xyz)[:count].numpy(), torch.cat(rgb)[:count].numpy(), torch.cat(src)[:count].numpy()
 
 
-def _observations(xyz: np.ndarray, cams: list[dict], depths: list[np.ndarray]) -> list[list[tuple[int, np.ndarray]]]:
-    """For each camera, the (point index, pixel uv) of the points it sees (depth test, 3 %)."""
+def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: list[np.ndarray]) -> list[list[tuple[int, np.ndarray]]]:
+    """For each camera, the (point index, pixel uv) of the points it sees: those within 1 % of
+    its depth map, and always those its own rays found (``src`` = camera index per point)."""
     out = []
     hom = np.concatenate([xyz, np.ones((len(xyz), 1))], 1)
-    for cam, depth in zip(cams, depths):
+    for c, (cam, depth) in enumerate(zip(cams, depths)):
         pc = hom @ cam["viewmat"].T
         z = pc[:, 2]
         uv = (pc[:, :3] @ cam["K"].T)[:, :2] / np.maximum(z, 1e-9)[:, None]
@@ -220,17 +223,18 @@ def _observations(xyz: np.ndarray, cams: list[dict], depths: list[np.ndarray]) -
         idx = np.nonzero(inside)[0]
         px = np.floor(uv[idx]).astype(int)
         dz = depth[px[:, 1], px[:, 0]]
-        ok = np.isfinite(dz) & (np.abs(dz - z[idx]) < 0.03 * z[idx])
+        ok = (np.isfinite(dz) & (np.abs(dz - z[idx]) < 0.01 * z[idx])) | (src[idx] == c)
         out.append([(int(j), uv[j]) for j in idx[ok]])
     return out
 
 
-def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray, depths: list[np.ndarray]) -> None:
-    """Write a COLMAP binary model: one PINHOLE camera per photo, true poses, points + tracks."""
+def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray, src: np.ndarray, depths: list[np.ndarray]) -> None:
+    """Write a COLMAP binary model: one PINHOLE camera per photo, true poses, points + tracks
+    (``src``: index into ``cams`` of the camera that found each point)."""
     import pycolmap
 
     rec = pycolmap.Reconstruction()
-    obs = _observations(xyz, cams, depths)
+    obs = _observations(xyz, src, cams, depths)
     tracks = [pycolmap.Track() for _ in range(len(xyz))]
     for k, (cam, seen) in enumerate(zip(cams, obs), start=1):
         K = cam["K"]
@@ -290,9 +294,9 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
             }
             u8 = lambda x: (x.numpy() * 255 + 0.5).astype(np.uint8)  # noqa: E731
             rows.append([u8(out["photo"]), overlay(u8(out["photo"]), out["labels"].numpy()), u8(out["clean"]), u8(out["reference"])])
-        train = [c for c in cams if split[c["name"]] == "train"]
-        xyz, rgb = sample_points(train, cfg.points, rng)
-        write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, depths)
+        train = [i for i, c in enumerate(cams) if split[c["name"]] == "train"]
+        xyz, rgb, src = sample_points([cams[i] for i in train], cfg.points, rng)
+        write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths)
         write_nerfw_tsv(tmp / "split.tsv", split, dataset="warpsky-synth")
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
         contact_sheet(rows, [f"{c['name']} ({split[c['name']]})" for c in cams],

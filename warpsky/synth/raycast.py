@@ -88,7 +88,8 @@ class VerticalCylinder:
         z = o[:, 2] + t_side * d[:, 2]
         side_ok = (disc >= 0) & (a > 1e-12) & (t_side > T_MIN) & (z >= self.z0) & (z <= self.z1)
         t_side = torch.where(side_ok, t_side, torch.full_like(t_side, INF))
-        n_side = torch.stack([ox + t_side * d[:, 0], oy + t_side * d[:, 1], torch.zeros_like(ox)], 1) / self.r
+        tt = torch.where(side_ok, t_side, torch.zeros_like(t_side))
+        n_side = torch.nn.functional.normalize(torch.stack([ox + tt * d[:, 0], oy + tt * d[:, 1], torch.zeros_like(ox)], 1), dim=1)
         # caps
         t_caps, n_caps = [], []
         for zc, nz in ((self.z1, 1.0), (self.z0, -1.0)):
