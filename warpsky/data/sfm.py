@@ -58,6 +58,7 @@ def run_sfm(
     if db.exists():
         db.unlink()
     pycolmap.set_random_seed(seed)
+    pycolmap.logging.minloglevel = max(pycolmap.logging.minloglevel, 1)  # COLMAP's INFO lines drown the bars
     if matcher == "auto":
         matcher = "exhaustive" if len(names) <= EXHAUSTIVE_MAX else "vocabtree"
     if matcher not in ("exhaustive", "vocabtree"):
@@ -87,10 +88,14 @@ def run_sfm(
     bar = tqdm(total=len(names), desc="registering photos", unit="photo", leave=False)
     models = pycolmap.incremental_mapping(db, image_dir, work_dir / "models", options=options,
                                           next_image_callback=lambda: bar.update())
-    bar.close()
     stages.update()
-    stages.close()
     if not models:
+        bar.close()
+        stages.close()
         raise SfMError(f"incremental mapping of {len(names)} photos in {image_dir} found no model "
                        "(too few matches: photos of one place with overlap are needed)")
-    return max(models.values(), key=lambda r: r.num_reg_images())
+    best = max(models.values(), key=lambda r: r.num_reg_images())
+    bar.update(best.num_reg_images() - bar.n)  # the callback skips the initial pair
+    bar.close()
+    stages.close()
+    return best
