@@ -7,7 +7,7 @@ import torch
 from PIL import Image
 
 from warpsky.data.scene import Scene
-from warpsky.segment.classes import SKY, TRANSIENT
+from warpsky.segment.classes import TRANSIENT
 from warpsky.synth.appearance import REFERENCE, Appearance, camera_response
 from warpsky.synth.generate import SynthConfig, generate, look_at, pixel_rays, render_view
 from warpsky.synth.raycast import cast

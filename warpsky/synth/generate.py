@@ -14,7 +14,7 @@ Layout of the output (the standard scene folder plus ``truth/``)::
     truth/depth/photo_NNN.npy      float32 [H,W] z-depth of the static scene (inf = sky)
     truth/appearance.json          per-photo appearance and transients, the reference, and
                                    which training photo was shot with the reference appearance
-    contact_sheet.png              photo | true labels | clean | reference, per photo
+    contact_sheet.png              photo | true labels | clean | reference (up to 16 photos)
 
 Pixel values are the mean of ``supersample``^2 rays per pixel (linear radiance, then the tone
 curve); labels are the majority class of those rays.
@@ -33,6 +33,7 @@ import torch
 from tqdm import tqdm
 
 from ..data.io import atomic_dir
+from ..data.prepare import CONTACT_SHEET_PHOTOS
 from ..data.split import split_every_k, write_nerfw_tsv
 from ..segment.classes import SKY, STATIC, TRANSIENT, save_label_map
 from ..segment.contact import contact_sheet, overlay
@@ -267,9 +268,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
     reference_photo = next(n for n, s in split.items() if s == "train")
     meta = {"generator": asdict(cfg), "reference": REFERENCE.to_dict(), "reference_photo": reference_photo,
             "light_dir": light_dir().tolist(), "photos": {}}
-    rows, depths = [], []
+    rows, captions, depths = [], [], []
+    sheet_every = max(1, -(-cfg.photos // CONTACT_SHEET_PHOTOS))
     with atomic_dir(out_dir) as tmp:
-        for cam in tqdm(cams, desc="rendering photos", unit="photo"):
+        for k, cam in enumerate(tqdm(cams, desc="rendering photos", unit="photo")):
             app = REFERENCE if cam["name"] == reference_photo else sample_appearance(rng)
             n_occ = int(rng.integers(cfg.min_transients, cfg.max_transients + 1))
             occ = sample_transients(rng, cam["viewmat"], cam["K"], cam["width"], cam["height"], n_occ)
@@ -293,14 +295,16 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
                 "sky_fraction": float((out["labels"] == SKY).float().mean()),
             }
             u8 = lambda x: (x.numpy() * 255 + 0.5).astype(np.uint8)  # noqa: E731
-            rows.append([u8(out["photo"]), overlay(u8(out["photo"]), out["labels"].numpy()), u8(out["clean"]), u8(out["reference"])])
+            if k % sheet_every == 0:
+                photo = u8(out["photo"])
+                rows.append([photo, overlay(photo, out["labels"].numpy()), u8(out["clean"]), u8(out["reference"])])
+                captions.append(f"{name} ({split[name]})")
         train = [i for i, c in enumerate(cams) if split[c["name"]] == "train"]
         xyz, rgb, src = sample_points([cams[i] for i in train], cfg.points, rng)
         write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths)
         write_nerfw_tsv(tmp / "split.tsv", split, dataset="warpsky-synth")
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
-        contact_sheet(rows, [f"{c['name']} ({split[c['name']]})" for c in cams],
-                      ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
+        contact_sheet(rows, captions, ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
                       thumb_height=min(96, cams[0]["height"]), columns_of_rows=2,
                       footer="true labels: sky blue, static grey, transient red")
     return out_dir
