@@ -16,6 +16,15 @@ from warpsky.synth.world import static_shapes
 CFG = SynthConfig(photos=12, size=64, seed=1, test_every=8, points=1500)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Small tensors on a shared CPU: one thread avoids OpenMP waits (see generate's docstring)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     root = generate(tmp_path_factory.mktemp("synth") / "scene", CFG)

@@ -255,10 +255,22 @@ def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray,
 
 
 def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overwrite: bool = False) -> Path:
-    """Generate the scene folder ``out_dir`` (see the module docstring); returns its path."""
+    """Generate the scene folder ``out_dir`` (see the module docstring); returns its path.
+
+    Runs torch single-threaded: the per-photo tensors are small, and on a busy CPU OpenMP's
+    waiting threads made 12 photos take 48 s instead of 3.6 s (measured on 2 shared cores).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _generate(Path(out_dir), cfg, overwrite)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     from ..data.io import write_png, write_text
 
-    out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--force) to replace it")
     rng = np.random.default_rng(cfg.seed)
