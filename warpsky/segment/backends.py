@@ -116,7 +116,8 @@ class DeepLabADE20K(_Semantic):
 
 
 class TransformersSegmenter(_Semantic):
-    """A Hugging Face semantic-segmentation model (SegFormer, Mask2Former, ... on ADE20K).
+    """A Hugging Face semantic-segmentation model (``AutoModelForSemanticSegmentation``:
+    SegFormer, UperNet, BEiT, DPT, ... fine-tuned on ADE20K).
 
     ``checkpoint``: a hub name (e.g. ``nvidia/segformer-b0-finetuned-ade-512-512``) or a local
     folder holding the model and its image processor. Class names come from
@@ -128,14 +129,11 @@ class TransformersSegmenter(_Semantic):
         if checkpoint is None:
             raise ValueError("the transformers backend needs a checkpoint (--model NAME_OR_FOLDER)")
         try:
-            from transformers import AutoImageProcessor, AutoModelForSemanticSegmentation, AutoModelForUniversalSegmentation
+            from transformers import AutoImageProcessor, AutoModelForSemanticSegmentation
         except ImportError as exc:
             raise ImportError("the transformers backend needs transformers: pip install 'warpsky[hf]'") from exc
         self.processor = AutoImageProcessor.from_pretrained(checkpoint)
-        try:
-            self.model = AutoModelForSemanticSegmentation.from_pretrained(checkpoint)
-        except ValueError:  # Mask2Former / OneFormer register as universal segmentation
-            self.model = AutoModelForUniversalSegmentation.from_pretrained(checkpoint)
+        self.model = AutoModelForSemanticSegmentation.from_pretrained(checkpoint)
         self.model.eval().to(device)
         self.device = device
         self.id2name = {int(k): v for k, v in self.model.config.id2label.items()}
