@@ -59,6 +59,16 @@ def test_photos_that_do_not_match_the_poses(tmp_path):
         Scene.load(tmp_path)
 
 
+def test_label_map_of_another_size_is_refused(tmp_path):
+    from warpsky.segment.classes import save_label_map
+
+    write_tiny_scene(tmp_path)
+    save_label_map(tmp_path / "masks" / "a.png", np.ones((30, 30), np.uint8))
+    s = Scene.load(tmp_path)
+    with pytest.raises(SceneError, match=r"label map .*a.png is 30x30 but its photo is 40x30"):
+        s[0]
+
+
 def test_distorted_scene_needs_cache(tmp_path):
     from _scenes import write_tiny_model
 

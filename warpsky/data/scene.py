@@ -177,6 +177,9 @@ class Scene(torch.utils.data.Dataset):
         v = self.views[i]
         if v.mask_path is None:
             raise SceneError(f"view {v.name} has no label map in {self.root / 'masks'}; run `warpsky prepare`")
+        msize, psize = image_size(v.mask_path), image_size(v.image_path)
+        if msize != psize:
+            raise SceneError(f"label map {v.mask_path} is {msize[0]}x{msize[1]} but its photo is {psize[0]}x{psize[1]}")
         return load_label_map(v.mask_path, (v.width, v.height))
 
     def __getitem__(self, i: int) -> dict:
