@@ -119,3 +119,21 @@ def test_unposed_sacre_coeur_photos_are_registered(tmp_path):
     centres = np.stack([v.camera_center.numpy() for v in s.views])
     assert np.linalg.norm(centres - centres.mean(0), axis=1).max() > 1e-2
     assert any((s.label_map(i) == TRANSIENT).mean() > 0.02 for i in range(10))
+
+
+def test_vocab_tree_matching_needs_a_local_tree(tmp_path, monkeypatch):
+    """Offline, pycolmap's own download of the default tree aborts the process: warpsky checks first."""
+    from warpsky.data.sfm import find_vocab_tree, run_sfm
+
+    monkeypatch.setenv("WARPSKY_MODEL_DIR", str(tmp_path / "models"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    (tmp_path / "photos").mkdir()
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "photos" / "a.jpg")
+    with pytest.raises(SfMError, match=r"download https://.*vocab_tree_faiss_flickr100K_words256K.bin into .*cache/warpsky/models"):
+        run_sfm(tmp_path / "photos", tmp_path / "work", matcher="vocabtree")
+    assert not (tmp_path / "work" / "database.db").exists()  # refused before any work
+    with pytest.raises(SfMError, match="nope.bin does not exist"):
+        find_vocab_tree(tmp_path / "nope.bin")
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "vocab_tree_faiss_flickr100K_words256K.bin").write_bytes(b"")
+    assert find_vocab_tree() == tmp_path / "models" / "vocab_tree_faiss_flickr100K_words256K.bin"

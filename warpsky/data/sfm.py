@@ -15,6 +15,9 @@ from .scene import IMAGE_SUFFIXES
 
 #: photo sets up to this size are matched exhaustively (all pairs); larger ones by retrieval.
 EXHAUSTIVE_MAX = 150
+#: COLMAP 4's default vocabulary tree (faiss format). pycolmap would download it itself, but
+#: offline that download aborts the whole process, so warpsky looks for a local copy first.
+VOCAB_TREE_URL = "https://github.com/colmap/colmap/releases/download/3.11.1/vocab_tree_faiss_flickr100K_words256K.bin"
 
 
 class SfMError(RuntimeError):
@@ -46,8 +49,8 @@ def run_sfm(
     ``work_dir`` receives the feature database and the models. ``max_image_size``: photos are
     scaled to this long side for feature extraction (px). ``matcher``: ``exhaustive``,
     ``vocabtree`` or ``auto`` (exhaustive up to :data:`EXHAUSTIVE_MAX` photos). ``vocab_tree``:
-    a COLMAP vocabulary tree file for ``vocabtree`` (pycolmap fetches its default one when
-    online if none is given).
+    a COLMAP 4 (faiss) vocabulary tree file for ``vocabtree``; by default the file of
+    :data:`VOCAB_TREE_URL` in a model cache folder (see :func:`find_vocab_tree`).
     """
     import pycolmap
 
@@ -63,6 +66,8 @@ def run_sfm(
         matcher = "exhaustive" if len(names) <= EXHAUSTIVE_MAX else "vocabtree"
     if matcher not in ("exhaustive", "vocabtree"):
         raise ValueError(f"matcher must be auto, exhaustive or vocabtree, got {matcher!r}")
+    if matcher == "vocabtree":
+        vocab_tree = find_vocab_tree(vocab_tree)
 
     stages = tqdm(total=3, desc=f"SfM of {len(names)} photos", unit="stage")
     stages.set_postfix_str("features")
@@ -77,8 +82,7 @@ def run_sfm(
         pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
     else:
         pairing = pycolmap.VocabTreePairingOptions()
-        if vocab_tree is not None:
-            pairing.vocab_tree_path = str(vocab_tree)
+        pairing.vocab_tree_path = str(vocab_tree)
         pycolmap.match_vocabtree(db, pairing_options=pairing, device=pycolmap.Device.cpu)
     stages.update()
     stages.set_postfix_str("incremental mapping")
@@ -99,3 +103,22 @@ def run_sfm(
     bar.close()
     stages.close()
     return best
+
+
+def find_vocab_tree(path: str | os.PathLike | None = None) -> Path:
+    """The vocabulary tree file: ``path``, else the default file name in the model cache folders
+    (``$WARPSKY_MODEL_DIR``, ``~/.cache/warpsky/models``); the error says how to get one."""
+    from ..segment.backends import model_cache_dirs
+
+    if path is not None:
+        if not Path(path).is_file():
+            raise SfMError(f"vocabulary tree {path} does not exist")
+        return Path(path)
+    name = VOCAB_TREE_URL.rsplit("/", 1)[1]
+    for d in model_cache_dirs():
+        if (d / name).is_file():
+            return d / name
+    raise SfMError(
+        f"matching more than {EXHAUSTIVE_MAX} photos uses a vocabulary tree: download {VOCAB_TREE_URL} into "
+        f"{model_cache_dirs()[-1]} (or $WARPSKY_MODEL_DIR), pass --vocab-tree FILE, or use --matcher exhaustive"
+    )
