@@ -53,6 +53,7 @@ def test_layout_and_scene_load(synth):
         np.testing.assert_allclose(v.K.numpy(), meta["photos"][v.name]["K"], atol=1e-4)
         assert (v.width, v.height) == (64, 48)
     assert meta["reference_photo"] == "photo_001.png" and meta["photos"]["photo_001.png"]["split"] == "train"
+    assert "truth/reference/photo_NNN.png" in (root / "truth" / "README.md").read_text()
 
 
 def test_cameras_look_at_the_building(synth):

@@ -14,6 +14,7 @@ Layout of the output (the standard scene folder plus ``truth/``)::
     truth/depth/photo_NNN.npy      float32 [H,W] z-depth of the static scene (inf = sky)
     truth/appearance.json          per-photo appearance and transients, the reference, and
                                    which training photo was shot with the reference appearance
+    truth/README.md                this description
     contact_sheet.png              photo | true labels | clean | reference (up to 16 photos)
 
 Pixel values are the mean of ``supersample``^2 rays per pixel (linear radiance, then the tone
@@ -316,6 +317,7 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
         write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths)
         write_nerfw_tsv(tmp / "split.tsv", split, dataset="warpsky-synth")
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
+        write_text(tmp / "truth" / "README.md", f"# A generated in-the-wild scene (warpsky generate)\n\n{__doc__}")
         contact_sheet(rows, captions, ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
                       thumb_height=min(96, cams[0]["height"]), columns_of_rows=2,
                       footer="true labels: sky blue, static grey, transient red")
