@@ -187,6 +187,8 @@ def test_same_seed_same_scene_and_bad_config(tmp_path):
         generate(tmp_path / "a", small)
     with pytest.raises(ValueError, match="photos must be >= 2"):
         SynthConfig(photos=1)
+    with pytest.raises(ValueError, match="test_every must be 0"):
+        SynthConfig(test_every=1)
     with pytest.raises(ValueError, match="min_transients"):
         SynthConfig(min_transients=4, max_transients=2)
 

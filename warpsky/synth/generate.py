@@ -45,7 +45,8 @@ from .world import albedo, light_dir, sample_transients, static_shapes, transien
 
 @dataclass
 class SynthConfig:
-    """Generator settings. ``size``: image width in px (height = 3/4 of it)."""
+    """Generator settings. ``size``: image width in px (height = 3/4 of it); ``test_every``: every
+    k-th photo is a test photo (0: none); ``supersample``: rays per pixel along each axis."""
 
     photos: int = 32
     size: int = 128
@@ -63,6 +64,8 @@ class SynthConfig:
             raise ValueError(f"size must be >= 8 px, got {self.size}")
         if not 0 <= self.min_transients <= self.max_transients:
             raise ValueError(f"need 0 <= min_transients <= max_transients, got {self.min_transients}, {self.max_transients}")
+        if self.test_every == 1 or self.test_every < 0:
+            raise ValueError(f"test_every must be 0 (no test photos) or >= 2, got {self.test_every}")
         if self.supersample < 1:
             raise ValueError(f"supersample must be >= 1, got {self.supersample}")
 
@@ -269,6 +272,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
         torch.set_num_threads(threads)
 
 
+def _u8(image: torch.Tensor) -> np.ndarray:
+    return (image.numpy() * 255 + 0.5).astype(np.uint8)
+
+
 def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     from ..data.io import write_png, write_text
 
@@ -307,10 +314,9 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
                 "transient_fraction": float((out["labels"] == TRANSIENT).float().mean()),
                 "sky_fraction": float((out["labels"] == SKY).float().mean()),
             }
-            u8 = lambda x: (x.numpy() * 255 + 0.5).astype(np.uint8)  # noqa: E731
             if k % sheet_every == 0:
-                photo = u8(out["photo"])
-                rows.append([photo, overlay(photo, out["labels"].numpy()), u8(out["clean"]), u8(out["reference"])])
+                photo = _u8(out["photo"])
+                rows.append([photo, overlay(photo, out["labels"].numpy()), _u8(out["clean"]), _u8(out["reference"])])
                 captions.append(f"{name} ({split[name]})")
         train = [i for i, c in enumerate(cams) if split[c["name"]] == "train"]
         xyz, rgb, src = sample_points([cams[i] for i in train], cfg.points, rng)
