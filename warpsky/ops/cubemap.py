@@ -1,0 +1,220 @@
+"""Cubemap lookup along world directions (differentiable), texel directions, and a torch twin.
+
+Convention (see docs/cubemap.md): a cubemap is a tensor [6, C, L, L]; faces are, in order,
+``+X, -X, +Y, -Y, +Z, -Z`` of warpsky's world frame (COLMAP's world axes, no rotation). Within a
+face, row i and column j map to the OpenGL cube-map coordinates ``s = (j + 0.5) / L`` and
+``t = (i + 0.5) / L``; with ``sc = 2 s - 1`` and ``tc = 2 t - 1`` the texel centre's direction is
+
+    +X: ( 1, -tc, -sc)    -X: (-1, -tc,  sc)
+    +Y: (sc,   1,  tc)    -Y: (sc,  -1, -tc)
+    +Z: (sc, -tc,   1)    -Z: (-sc, -tc, -1)
+
+(normalised). Lookup filtering is bilinear and seamless across face edges and corners.
+
+* :func:`cubemap_lookup` runs the Warp kernel (``warpsky.kernels.cubemap``) on the tensors'
+  device, differentiable w.r.t. the cubemap and the directions.
+* :func:`cubemap_lookup_torch` is its pure-torch twin (any float dtype; used by the tests in
+  float64), which fills a one-texel border from the neighbouring faces and samples that.
+* :func:`cubemap_directions` gives the unit direction of every texel centre.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+import warp as wp
+
+wp.config.quiet = True
+
+from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
+
+FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+
+# Rows S, T, M per face: the direction of face point (sc, tc) is M + sc * S + tc * T.
+FACE_BASES = torch.tensor(
+    [
+        [[0, 0, -1], [0, -1, 0], [1, 0, 0]],
+        [[0, 0, 1], [0, -1, 0], [-1, 0, 0]],
+        [[1, 0, 0], [0, 0, 1], [0, 1, 0]],
+        [[1, 0, 0], [0, 0, -1], [0, -1, 0]],
+        [[1, 0, 0], [0, -1, 0], [0, 0, 1]],
+        [[-1, 0, 0], [0, -1, 0], [0, 0, -1]],
+    ],
+    dtype=torch.float64,
+)
+
+
+def face_of(directions: torch.Tensor) -> torch.Tensor:
+    """Face index [...] (0..5) of directions [..., 3]: the major axis, ties going to x then y."""
+    a = directions.abs()
+    axis = torch.where((a[..., 0] >= a[..., 1]) & (a[..., 0] >= a[..., 2]), 0, torch.where(a[..., 1] >= a[..., 2], 1, 2))
+    negative = directions.gather(-1, axis.unsqueeze(-1)).squeeze(-1) < 0
+    return 2 * axis + negative.long()
+
+
+def face_coords(face: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+    """(sc, tc) [..., 2] of directions [..., 3] projected onto the planes of faces [...]."""
+    b = FACE_BASES.to(directions)[face]  # [..., 3, 3]
+    proj = (b @ directions.unsqueeze(-1)).squeeze(-1)  # [..., 3]: S.d, T.d, M.d
+    return proj[..., :2] / proj[..., 2:]
+
+
+def face_point(face: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+    """Directions [..., 3] (not normalised) of face points (sc, tc) = coords [..., 2]."""
+    b = FACE_BASES.to(coords)[face]
+    return b[..., 2, :] + coords[..., :1] * b[..., 0, :] + coords[..., 1:] * b[..., 1, :]
+
+
+def _texel_grid(n: int, L: int, offset: int, device, dtype) -> torch.Tensor:
+    """Face coordinates [6, n, n, 2] (sc, tc) of texel centres (i, j) = (r - offset, c - offset)."""
+    centres = (torch.arange(n, device=device, dtype=dtype) - offset + 0.5) * (2.0 / L) - 1.0
+    tc, sc = torch.meshgrid(centres, centres, indexing="ij")
+    return torch.stack([sc, tc], dim=-1).expand(6, n, n, 2)
+
+
+def cubemap_directions(L: int, *, device=None, dtype=torch.float32) -> torch.Tensor:
+    """Unit directions [6, L, L, 3] of the texel centres of a cubemap of side ``L``.
+
+    ``cubemap_directions(L)[f, i, j]`` is the world direction that looks at row i, column j of
+    face f; evaluating a function of direction there makes a cubemap of that function.
+    """
+    if int(L) < 1:
+        raise ValueError(f"L must be >= 1, got {L}")
+    L = int(L)
+    faces = torch.arange(6, device=device).view(6, 1, 1).expand(6, L, L)
+    d = face_point(faces, _texel_grid(L, L, 0, device, torch.float64))
+    return torch.nn.functional.normalize(d, dim=-1).to(dtype)
+
+
+def _padded(cubemap: torch.Tensor) -> torch.Tensor:
+    """[6, C, L+2, L+2]: ``cubemap`` with a border texel ring taken from the adjacent faces.
+
+    An edge border texel is the adjacent face's texel nearest to the direction of the border
+    texel's centre on the extended face plane; a corner border texel is the mean of the three
+    texels that meet at that cube corner.
+    """
+    L = cubemap.shape[-1]
+    n = L + 2
+    dev = cubemap.device
+    coords = _texel_grid(n, L, 1, dev, torch.float64)
+    own = torch.arange(6, device=dev).view(6, 1, 1).expand(6, n, n)
+    dirs = face_point(own, coords)
+    face = face_of(dirs)
+    st = face_coords(face, dirs)
+    index = ((st + 1.0) * 0.5 * L).floor().long().clamp(0, L - 1)  # [6, n, n, 2]: column, row
+    ring = cubemap[face, :, index[..., 1], index[..., 0]].permute(0, 3, 1, 2)  # [6, C, n, n]
+    out = ring.clone()
+    for r, nr in ((0, 1), (n - 1, n - 2)):
+        for c, nc in ((0, 1), (n - 1, n - 2)):
+            out[:, :, r, c] = (ring[:, :, nr, c] + ring[:, :, r, nc] + ring[:, :, nr, nc]) / 3.0
+    return out
+
+
+def cubemap_lookup_torch(directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
+    """Pure-torch twin of :func:`cubemap_lookup`: features [P, C] (dtype of ``cubemap``)."""
+    _check(directions, cubemap, dtype=None)
+    d = directions.to(cubemap.dtype)
+    L = cubemap.shape[-1]
+    face = face_of(d)
+    xy = (face_coords(face, d) + 1.0) * 0.5 * L + 0.5  # padded texel coordinates, centres at integers
+    x0y0 = xy.detach().floor()
+    fx, fy = (xy - x0y0).unbind(-1)
+    j0, i0 = x0y0.long().unbind(-1)
+    p = _padded(cubemap)
+
+    def tap(di: int, dj: int) -> torch.Tensor:
+        return p[face, :, i0 + di, j0 + dj]  # [P, C]
+
+    fx, fy = fx.unsqueeze(-1), fy.unsqueeze(-1)
+    top = (1 - fx) * tap(0, 0) + fx * tap(0, 1)
+    bottom = (1 - fx) * tap(1, 0) + fx * tap(1, 1)
+    return (1 - fy) * top + fy * bottom
+
+
+def _check(directions: torch.Tensor, cubemap: torch.Tensor, dtype: torch.dtype | None) -> None:
+    """ValueError naming the argument for wrong shapes, dtypes, devices or non-finite values."""
+    if not isinstance(directions, torch.Tensor) or directions.ndim != 2 or directions.shape[1] != 3:
+        raise ValueError(f"directions must be a tensor [P, 3], got {getattr(directions, 'shape', type(directions))}")
+    if not isinstance(cubemap, torch.Tensor) or cubemap.ndim != 4 or cubemap.shape[0] != 6:
+        raise ValueError(f"cubemap must be a tensor [6, C, L, L], got {getattr(cubemap, 'shape', type(cubemap))}")
+    if cubemap.shape[2] != cubemap.shape[3] or cubemap.shape[2] < 1 or cubemap.shape[1] < 1:
+        raise ValueError(f"cubemap faces must be square with C >= 1, got {tuple(cubemap.shape)}")
+    if dtype is not None and (directions.dtype != dtype or cubemap.dtype != dtype):
+        raise ValueError(f"directions and cubemap must be {dtype}, got {directions.dtype} and {cubemap.dtype}")
+    if not (directions.is_floating_point() and cubemap.is_floating_point()):
+        raise ValueError("directions and cubemap must be floating point")
+    if directions.device != cubemap.device:
+        raise ValueError(f"directions ({directions.device}) and cubemap ({cubemap.device}) must share a device")
+    bad_cube, bad_dirs, zero_dirs = torch.stack(
+        [
+            ~torch.isfinite(cubemap).all(),
+            ~torch.isfinite(directions).all(),
+            (directions.abs().amax(dim=1) == 0).any() if directions.shape[0] else torch.zeros((), dtype=torch.bool, device=directions.device),
+        ]
+    ).tolist()
+    if bad_cube:
+        raise ValueError("cubemap contains NaN or Inf")
+    if bad_dirs:
+        raise ValueError("directions contain NaN or Inf")
+    if zero_dirs:
+        raise ValueError("directions contain a zero vector")
+
+
+@contextlib.contextmanager
+def _torch_stream(device: torch.device):
+    """Launch Warp work on torch's current stream of a CUDA device (nothing to do on the CPU)."""
+    if device.type == "cuda":
+        with wp.ScopedStream(wp.stream_from_torch(device)):
+            yield
+    else:
+        yield
+
+
+class _CubemapLookup(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
+        directions = directions.detach().contiguous()
+        cubemap = cubemap.detach().contiguous()
+        out = torch.empty(directions.shape[0], cubemap.shape[1], dtype=torch.float32, device=cubemap.device)
+        if out.numel():
+            wd, wc, wo = _warp_arrays(directions, cubemap, out)
+            with _torch_stream(out.device):
+                launch_cubemap_lookup(wd, wc, wo)
+        ctx.save_for_backward(directions, cubemap, out)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out: torch.Tensor):
+        directions, cubemap, out = ctx.saved_tensors
+        grad_dirs = torch.zeros_like(directions)
+        grad_cube = torch.zeros_like(cubemap)
+        if out.numel():
+            grad_out = grad_out.contiguous()
+            wd, wc, wo = _warp_arrays(directions, cubemap, out)
+            gd, gc, go = _warp_arrays(grad_dirs, grad_cube, grad_out)
+            with _torch_stream(out.device):
+                launch_cubemap_lookup_adjoint(wd, wc, wo, gd, gc, go)
+        return grad_dirs, grad_cube
+
+
+def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Tensor):
+    """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float, out 2-d float."""
+    wp.init()  # idempotent; from_torch needs the runtime
+    return (
+        wp.from_torch(directions, dtype=wp.vec3, requires_grad=False),
+        wp.from_torch(cubemap, dtype=wp.float32, requires_grad=False),
+        wp.from_torch(out, dtype=wp.float32, requires_grad=False),
+    )
+
+
+def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
+    """Seamless bilinear lookup: features [P, C] of ``cubemap`` [6, C, L, L] along world
+    ``directions`` [P, 3] (any non-zero length). Both float32 on one device ("cpu" or "cuda:N").
+
+    Differentiable w.r.t. both inputs. Raises ValueError naming the argument for wrong shapes,
+    dtypes or devices, NaN/Inf values and zero directions.
+    """
+    _check(directions, cubemap, dtype=torch.float32)
+    return _CubemapLookup.apply(directions, cubemap)
