@@ -16,11 +16,14 @@ face, row i and column j map to the OpenGL cube-map coordinates ``s = (j + 0.5) 
 * :func:`cubemap_lookup_torch` is its pure-torch twin (any float dtype; used by the tests in
   float64), which fills a one-texel border from the neighbouring faces and samples that.
 * :func:`cubemap_directions` gives the unit direction of every texel centre.
+* :func:`pad_cubemap` adds the seamless one-texel border that the twin samples and the TV loss
+  differentiates across face edges.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import torch
 import warp as wp
@@ -87,27 +90,40 @@ def cubemap_directions(L: int, *, device=None, dtype=torch.float32) -> torch.Ten
     return torch.nn.functional.normalize(d, dim=-1).to(dtype)
 
 
-def _padded(cubemap: torch.Tensor) -> torch.Tensor:
-    """[6, C, L+2, L+2]: ``cubemap`` with a border texel ring taken from the adjacent faces.
+@functools.lru_cache(maxsize=8)
+def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(face, row, column) [6, L+2, L+2] of the texel that each texel of a padded face copies.
 
-    An edge border texel is the adjacent face's texel nearest to the direction of the border
-    texel's centre on the extended face plane; a corner border texel is the mean of the three
-    texels that meet at that cube corner.
+    Inner texels copy themselves. An edge border texel copies the adjacent face's texel nearest
+    to the direction of the border texel's centre on the extended face plane. (Corners are
+    filled separately by :func:`pad_cubemap`.)
     """
-    L = cubemap.shape[-1]
     n = L + 2
-    dev = cubemap.device
-    coords = _texel_grid(n, L, 1, dev, torch.float64)
-    own = torch.arange(6, device=dev).view(6, 1, 1).expand(6, n, n)
+    coords = _texel_grid(n, L, 1, device, torch.float64)
+    own = torch.arange(6, device=device).view(6, 1, 1).expand(6, n, n)
     dirs = face_point(own, coords)
     face = face_of(dirs)
-    st = face_coords(face, dirs)
-    index = ((st + 1.0) * 0.5 * L).floor().long().clamp(0, L - 1)  # [6, n, n, 2]: column, row
-    ring = cubemap[face, :, index[..., 1], index[..., 0]].permute(0, 3, 1, 2)  # [6, C, n, n]
+    index = ((face_coords(face, dirs) + 1.0) * 0.5 * L).floor().long().clamp(0, L - 1)  # column, row
+    return face, index[..., 1], index[..., 0]
+
+
+def pad_cubemap(cubemap: torch.Tensor) -> torch.Tensor:
+    """[..., 6, C, L+2, L+2]: ``cubemap`` [..., 6, C, L, L] with a one-texel border ring taken
+    from the adjacent faces (pure torch, differentiable).
+
+    Edge border texels are the adjacent faces' edge texels; a corner border texel is the mean of
+    the three texels that meet at that cube corner. Bilinear filtering of the padded faces is
+    the seamless lookup; differences across the border ring are differences across face edges.
+    """
+    *lead, six, C, L, _ = cubemap.shape
+    n = L + 2
+    face, row, col = _border_source(L, cubemap.device)
+    ring = cubemap.reshape(-1, six, C, L, L)[:, face, :, row, col]  # [6, n, n, B, C]
+    ring = ring.permute(3, 0, 4, 1, 2).reshape(*lead, six, C, n, n)
     out = ring.clone()
     for r, nr in ((0, 1), (n - 1, n - 2)):
         for c, nc in ((0, 1), (n - 1, n - 2)):
-            out[:, :, r, c] = (ring[:, :, nr, c] + ring[:, :, r, nc] + ring[:, :, nr, nc]) / 3.0
+            out[..., r, c] = (ring[..., nr, c] + ring[..., r, nc] + ring[..., nr, nc]) / 3.0
     return out
 
 
@@ -121,7 +137,7 @@ def cubemap_lookup_torch(directions: torch.Tensor, cubemap: torch.Tensor) -> tor
     x0y0 = xy.detach().floor()
     fx, fy = (xy - x0y0).unbind(-1)
     j0, i0 = x0y0.long().unbind(-1)
-    p = _padded(cubemap)
+    p = pad_cubemap(cubemap)
 
     def tap(di: int, dj: int) -> torch.Tensor:
         return p[face, :, i0 + di, j0 + dj]  # [P, C]
