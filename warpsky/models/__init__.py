@@ -1,0 +1,131 @@
+"""The sky-aware model (pure torch): encoders, neural sky, fine sky encoder, appearance MLP.
+
+One training step with :class:`SkyAwareModel` ``model`` and Gaussians with SH ``sh`` [N, K, 3]
+and features ``F`` [N, D] (a Gaussian parameter, initialised by ``model.init_features(means)``):
+
+    app = model(photo [1,3,H,W], sky_mask [1,1,H,W], static_mask [1,1,H,W])
+    sh_baked = model.bake_colors(sh, F, app)                  # plain 3DGS SH for rasterize()
+    rgb, alpha, _ = rasterize(..., sh_baked, ..., sh_degree=d)  # rgb premultiplied, no background
+    dirs = pixel_ray_directions(viewmat, K, W, H, jitter=True)
+    image = compose_sky(rgb, alpha, model.sky_colors(dirs, app))  # sky off: rgb (+ background)
+
+New appearances: ``model(photo, ...)`` on a new photo, ``model.appearance_from(l_s, l_b)`` on
+interpolated embeddings, or ``model.appearance_from(l_s, l_b, sky_cubemap=C)`` with an explicit
+RGB cubemap C [B, 6, 3, L, L] (e.g. read from an EXR), which the fine sky encoder reads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from warpsky.config import ModelConfig
+from warpsky.ops.cubemap import cubemap_lookup
+
+from .appearance import AppearanceMLP, bake_residual, dc_colors, init_gaussian_features, positional_encoding
+from .compose import compose_sky, pixel_ray_directions
+from .encoders import FineSkyEncoder, PhotoEncoder
+from .encoding import encoding_dim
+from .neural_sky import NeuralSky
+
+__all__ = [
+    "Appearance",
+    "AppearanceMLP",
+    "FineSkyEncoder",
+    "NeuralSky",
+    "PhotoEncoder",
+    "SkyAwareModel",
+    "compose_sky",
+    "init_gaussian_features",
+    "pixel_ray_directions",
+    "positional_encoding",
+]
+
+
+@dataclass
+class Appearance:
+    """The appearance of B images: embeddings and the explicit sky.
+
+    l_s [B, E] sky embedding, l_b [B, E] building embedding, l_sf [B, E_sf] fine sky embedding
+    (concat(l_s, fine code), or l_s when there is no fine sky encoder), sky_cubemap
+    [B, 6, 3, L, L] linear RGB in [0, 1] (None without the sky module).
+    """
+
+    l_s: torch.Tensor
+    l_b: torch.Tensor
+    l_sf: torch.Tensor
+    sky_cubemap: torch.Tensor | None
+
+
+class SkyAwareModel(nn.Module):
+    """All learnable parts of the method except the Gaussians themselves (see the module doc)."""
+
+    def __init__(self, config: ModelConfig | None = None):
+        super().__init__()
+        cfg = config or ModelConfig()
+        self.config = cfg
+        E = cfg.embedding_dim
+        self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+        self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+        self.sky = (
+            NeuralSky(E, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap, cfg.direction_freqs)
+            if cfg.sky_module
+            else None
+        )
+        use_fine = cfg.sky_module and cfg.fine_sky_encoder
+        self.fine_sky = FineSkyEncoder(cfg.fine_sky_dim, cfg.fine_sky_input_size, cfg.fine_sky_channels) if use_fine else None
+        self.fine_sky_dim = E + cfg.fine_sky_dim if use_fine else E
+        self.feature_dim = encoding_dim(cfg.feature_freqs) if cfg.gaussian_features else 0
+        self.appearance = AppearanceMLP(self.feature_dim, self.fine_sky_dim + E, cfg.appearance_hidden)
+
+    def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(l_s [B, E], l_b [B, E]) of photos [B, 3, H, W] (linear RGB in [0, 1]) with their sky
+        and static ("building") pseudo masks [B, 1, H, W] (0/1 or soft weights)."""
+        if photo.ndim != 4 or photo.shape[1] != 3:
+            raise ValueError(f"photo must be [B, 3, H, W], got {tuple(photo.shape)}")
+        mask_shape = (photo.shape[0], 1) + tuple(photo.shape[2:])
+        for name, m in (("sky_mask", sky_mask), ("static_mask", static_mask)):
+            if tuple(m.shape) != mask_shape:
+                raise ValueError(f"{name} must be {mask_shape}, got {tuple(m.shape)}")
+        return self.sky_encoder(photo, sky_mask.to(photo.dtype)), self.building_encoder(photo, static_mask.to(photo.dtype))
+
+    def appearance_from(self, l_s: torch.Tensor, l_b: torch.Tensor, sky_cubemap: torch.Tensor | None = None) -> Appearance:
+        """Appearance from embeddings [B, E]; the sky is the neural sky of l_s unless an explicit
+        RGB cubemap [B, 6, 3, L, L] is given (then it also feeds the fine sky encoder)."""
+        if sky_cubemap is not None:
+            if self.sky is None:
+                raise ValueError("sky_cubemap given, but the model has no sky module")
+            if sky_cubemap.ndim != 5 or sky_cubemap.shape[:3] != (l_s.shape[0], 6, 3) or sky_cubemap.shape[3] != sky_cubemap.shape[4]:
+                raise ValueError(f"sky_cubemap must be [{l_s.shape[0]}, 6, 3, L, L], got {tuple(sky_cubemap.shape)}")
+            if not torch.isfinite(sky_cubemap).all():
+                raise ValueError("sky_cubemap contains NaN or Inf")
+        elif self.sky is not None:
+            sky_cubemap = self.sky(l_s)
+        l_sf = self.fine_sky(l_s, sky_cubemap) if self.fine_sky is not None else l_s
+        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=sky_cubemap)
+
+    def forward(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> Appearance:
+        """Appearance of photos [B, 3, H, W] with masks [B, 1, H, W] (see :meth:`encode`)."""
+        return self.appearance_from(*self.encode(photo, sky_mask, static_mask))
+
+    def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
+        """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
+        return init_gaussian_features(means, self.config.feature_freqs) if self.feature_dim else None
+
+    def bake_colors(self, sh: torch.Tensor, features: torch.Tensor | None, appearance: Appearance, index: int = 0) -> torch.Tensor:
+        """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
+        colour residual baked into the DC term: same shape, ready for the rasteriser."""
+        code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
+        return bake_residual(sh, self.appearance(dc_colors(sh), features, code))
+
+    def sky_colors(self, directions: torch.Tensor, appearance: Appearance, index: int = 0) -> torch.Tensor:
+        """Sky colour [..., 3] along world directions [..., 3] for image ``index`` (seamless
+        bilinear lookup of its explicit cubemap)."""
+        if appearance.sky_cubemap is None:
+            raise ValueError("appearance has no sky cubemap (the model has no sky module)")
+        if directions.shape[-1] != 3:
+            raise ValueError(f"directions must be [..., 3], got {tuple(directions.shape)}")
+        flat = directions.reshape(-1, 3).float()
+        return cubemap_lookup(flat, appearance.sky_cubemap[index].float().contiguous()).reshape(directions.shape)

@@ -1,0 +1,67 @@
+"""Neural sky: a learnable implicit cubemap T_sky and an MLP (l_s, T_sky texel) -> RGB cubemap C_sky."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from warpsky.ops.cubemap import cubemap_directions
+
+from .encoding import encoding_dim, positional_encoding
+
+
+class NeuralSky(nn.Module):
+    """Explicit sky cubemap C_sky [B, 6, 3, L, L] from sky embeddings l_s [B, embedding_dim].
+
+    Every texel runs the same MLP on (l_s, its texel input): with ``implicit_cubemap`` the input
+    is the learnable feature texel T_sky[f, :, i, j] (``self.implicit``, [6, C, L, L], the target
+    of the TV loss); without it ("w/o implicit cubemap" ablation) the input is a fixed positional
+    encoding of the texel's unit direction, i.e. a plain MLP of (direction, l_s). Face layout as in
+    ``warpsky.ops.cubemap`` (docs/cubemap.md).
+
+    The output passes a sigmoid: linear-light RGB in (0, 1), the range of the rasteriser's colours.
+    The MLP is two hidden ReLU layers of ``hidden`` units, written as 1x1 convolutions; the l_s part
+    of the first layer is one matrix-vector product per image, broadcast over texels.
+    """
+
+    def __init__(
+        self,
+        embedding_dim: int = 32,
+        channels: int = 8,
+        size: int = 256,
+        hidden: int = 64,
+        implicit_cubemap: bool = True,
+        direction_freqs: int = 4,
+    ):
+        super().__init__()
+        self.size = size
+        if implicit_cubemap:
+            self.implicit = nn.Parameter(0.1 * torch.randn(6, channels, size, size))
+            texel_dim = channels
+        else:
+            self.implicit = None
+            dirs = cubemap_directions(size).reshape(-1, 3)
+            code = positional_encoding(dirs, direction_freqs).reshape(6, size, size, -1).permute(0, 3, 1, 2)
+            self.register_buffer("direction_code", code.contiguous(), persistent=False)
+            texel_dim = encoding_dim(direction_freqs)
+        self.texel_in = nn.Conv2d(texel_dim, hidden, kernel_size=1)
+        self.embedding_in = nn.Linear(embedding_dim, hidden, bias=False)
+        self.body = nn.Sequential(
+            nn.ReLU(),
+            nn.Conv2d(hidden, hidden, kernel_size=1),
+            nn.ReLU(),
+            nn.Conv2d(hidden, 3, kernel_size=1),
+            nn.Sigmoid(),
+        )
+
+    def texel_inputs(self) -> torch.Tensor:
+        """[6, D, L, L]: T_sky, or the direction encoding when the implicit cubemap is off."""
+        return self.implicit if self.implicit is not None else self.direction_code
+
+    def forward(self, l_s: torch.Tensor) -> torch.Tensor:
+        if l_s.ndim != 2 or l_s.shape[1] != self.embedding_in.in_features:
+            raise ValueError(f"l_s must be [B, {self.embedding_in.in_features}], got {tuple(l_s.shape)}")
+        b, L = l_s.shape[0], self.size
+        texel = self.texel_in(self.texel_inputs())  # [6, H, L, L], shared by all images
+        h = texel.unsqueeze(0) + self.embedding_in(l_s)[:, None, :, None, None]  # [B, 6, H, L, L]
+        return self.body(h.reshape(b * 6, -1, L, L)).reshape(b, 6, 3, L, L)
