@@ -1,0 +1,164 @@
+"""Loss terms on hand-computable inputs, composition and pixel rays."""
+
+import math
+
+import pytest
+import torch
+
+from warpsky.config import LossConfig
+from warpsky.losses import (
+    masked_dssim,
+    masked_l1,
+    mutual_distillation,
+    sky_aware_loss,
+    sky_opacity_loss,
+    total_variation,
+)
+from warpsky.models.compose import compose_sky, pixel_ray_directions
+
+
+def test_masked_l1_ignores_transient_pixels():
+    target = torch.zeros(2, 2, 3)
+    pred = torch.zeros(2, 2, 3)
+    pred[0, 0] = 0.3  # kept: 0.9 over three channels
+    pred[1, 0] = 5.0  # transient
+    pred[1, 1, 0] = 0.1  # kept: 0.1
+    keep = torch.tensor([[True, True], [False, True]])
+    assert masked_l1(pred, target, keep).item() == pytest.approx(1.0 / 9.0, rel=1e-6)
+    assert masked_l1(pred, target, torch.zeros(2, 2)).item() == 0.0
+
+
+def test_masked_dssim():
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(16, 20, 3, generator=g)
+    keep = torch.ones(16, 20, dtype=torch.bool)
+    keep[4:9, 5:12] = False
+    assert abs(masked_dssim(target.clone(), target, keep).item()) < 1e-6
+    pred = target.clone()
+    pred[4:9, 5:12] = torch.rand(5, 7, 3, generator=g)  # differences on transient pixels only
+    assert abs(masked_dssim(pred, target, keep).item()) < 1e-6
+    # constant images a, b: SSIM = (2ab + c1) / (a^2 + b^2 + c1), c1 = 1e-4
+    a, b = 0.5, 0.25
+    expected = 1 - (2 * a * b + 1e-4) / (a * a + b * b + 1e-4)
+    got = masked_dssim(torch.full((16, 20, 3), a), torch.full((16, 20, 3), b), torch.ones(16, 20))
+    assert got.item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_dssim_gives_no_gradient_to_transient_pixels():
+    g = torch.Generator().manual_seed(1)
+    target = torch.rand(12, 12, 3, generator=g)
+    pred = torch.rand(12, 12, 3, generator=g, requires_grad=True)
+    keep = torch.ones(12, 12)
+    keep[3:6, 3:6] = 0
+    masked_dssim(pred, target, keep).backward()
+    assert pred.grad[3:6, 3:6].abs().max() == 0
+    assert pred.grad[keep.bool()].abs().max() > 0
+
+
+def test_sky_opacity_loss():
+    sky = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
+    eps = 1e-6
+    assert sky_opacity_loss(torch.zeros(2, 2, 1), sky, eps).item() == 0.0
+    assert sky_opacity_loss(torch.ones(2, 2, 1), sky, eps).item() == pytest.approx(-math.log(eps), rel=1e-6)
+    ones_off_sky = torch.tensor([[[0.0], [0.0]], [[1.0], [1.0]]])
+    assert sky_opacity_loss(ones_off_sky, sky, eps).item() == 0.0
+    half = torch.tensor([[[0.5], [0.0]], [[1.0], [1.0]]])
+    expected = -math.log(1 - (1 - eps) * 0.5) / 2
+    assert sky_opacity_loss(half, sky, eps).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_total_variation():
+    const = torch.full((6, 2, 4, 4), 0.7)
+    assert total_variation(const).item() == 0.0
+    assert total_variation(const, seamless=False).item() == 0.0
+    ramp = (0.25 * torch.arange(4.0)).expand(6, 2, 4, 4)  # steps of 0.25 along columns
+    assert total_variation(ramp, seamless=False).item() == pytest.approx(0.0625, rel=1e-6)
+    # one face of ones: 4 L unit differences of 6 L (L + 1) pairs in each direction
+    L = 3
+    one_face = torch.zeros(6, 1, L, L)
+    one_face[4] = 1.0
+    assert total_variation(one_face).item() == pytest.approx(2 * 4 * L / (6 * L * (L + 1)), rel=1e-6)
+
+
+def test_mutual_distillation():
+    l_s = torch.tensor([[1.0, 2.0, 3.0]])
+    l_b = torch.tensor([[1.0, 0.0, 4.0]])
+    assert mutual_distillation(l_s, l_b).item() == pytest.approx(1.0)
+
+
+def test_sky_aware_loss_weights_and_switches():
+    g = torch.Generator().manual_seed(2)
+    pred, target = torch.rand(8, 8, 3, generator=g), torch.rand(8, 8, 3, generator=g)
+    alpha = torch.rand(8, 8, 1, generator=g)
+    transient = torch.zeros(8, 8, dtype=torch.bool)
+    transient[:2] = True
+    sky = torch.zeros(8, 8)
+    sky[2:4] = 1
+    l_s, l_b = torch.rand(1, 4, generator=g), torch.rand(1, 4, generator=g)
+    T = torch.rand(6, 2, 3, 3, generator=g)
+    cfg = LossConfig()
+    t = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, cfg)
+    assert t["l1"] == masked_l1(pred, target, ~transient)
+    assert t["opacity"] == sky_opacity_loss(alpha, sky, cfg.opacity_eps)
+    expected = 0.8 * t["l1"] + 0.2 * t["dssim"] + 0.01 * t["opacity"] + 0.01 * t["tv"] + 0.1 * t["md"]
+    torch.testing.assert_close(t["total"], expected)
+    off = LossConfig(tv=False, mutual_distillation=False, pseudo_masks=False)
+    t_off = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, off, sky_module=False)
+    assert set(t_off) == {"l1", "dssim", "total"}
+    assert t_off["l1"] == masked_l1(pred, target, torch.ones(8, 8))
+
+
+def test_compose_sky():
+    rgb = torch.full((2, 3, 3), 0.2)
+    alpha = torch.full((2, 3, 1), 0.5)
+    sky = torch.full((2, 3, 3), 0.6)
+    torch.testing.assert_close(compose_sky(rgb, alpha, sky), torch.full((2, 3, 3), 0.5))
+    with pytest.raises(ValueError, match="alpha"):
+        compose_sky(rgb, alpha[..., 0], sky)
+
+
+def _intrinsics(f, cx, cy):
+    return torch.tensor([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+
+def test_pixel_ray_directions_centres_and_rotation():
+    K = _intrinsics(10.0, 2.0, 1.5)
+    d = pixel_ray_directions(torch.eye(4), K, 4, 3)
+    assert d.shape == (3, 4, 3)
+    expected00 = torch.nn.functional.normalize(torch.tensor([(0.5 - 2.0) / 10, (0.5 - 1.5) / 10, 1.0]), dim=0)
+    torch.testing.assert_close(d[0, 0], expected00)
+    torch.testing.assert_close(d[1, 1] + d[1, 2], torch.tensor([0.0, 0.0, 2 * d[1, 1, 2].item()]))  # symmetric about cx
+    # camera turned 90 degrees about world y: camera z (forward) = world +x
+    R = torch.tensor([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # world -> camera
+    view = torch.eye(4)
+    view[:3, :3] = R
+    torch.testing.assert_close(pixel_ray_directions(view, K, 4, 3), d @ R)
+    centre = pixel_ray_directions(view, _intrinsics(10.0, 0.5, 0.5), 1, 1)[0, 0]
+    torch.testing.assert_close(centre, torch.tensor([1.0, 0.0, 0.0]))
+
+
+def test_pixel_ray_jitter_stays_in_pixel():
+    K = _intrinsics(8.0, 3.0, 2.0)
+    d = pixel_ray_directions(torch.eye(4), K, 6, 4, jitter=True, generator=torch.Generator().manual_seed(0))
+    u = 8.0 * d[..., 0] / d[..., 2] + 3.0 - torch.arange(6.0)
+    v = 8.0 * d[..., 1] / d[..., 2] + 2.0 - torch.arange(4.0)[:, None]
+    assert (u >= -1e-5).all() and (u < 1 + 1e-5).all() and (v >= -1e-5).all() and (v < 1 + 1e-5).all()
+    assert (u - 0.5).abs().max() > 0.05  # really jittered
+    again = pixel_ray_directions(torch.eye(4), K, 6, 4, jitter=True, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(d, again)
+
+
+def test_bad_loss_inputs_raise():
+    img = torch.zeros(4, 4, 3)
+    with pytest.raises(ValueError, match="mask"):
+        masked_l1(img, img, torch.ones(4, 5))
+    with pytest.raises(ValueError, match="pred"):
+        masked_dssim(img, torch.zeros(4, 4, 1), torch.ones(4, 4))
+    with pytest.raises(ValueError, match="alpha"):
+        sky_opacity_loss(torch.zeros(4, 4, 3), torch.ones(4, 4))
+    with pytest.raises(ValueError, match="cubemap"):
+        total_variation(torch.zeros(5, 1, 2, 2))
+    with pytest.raises(ValueError, match="l_s"):
+        mutual_distillation(torch.zeros(1, 3), torch.zeros(1, 4))
+    with pytest.raises(ValueError, match="viewmat"):
+        pixel_ray_directions(torch.eye(3), torch.eye(3), 2, 2)

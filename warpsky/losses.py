@@ -1,0 +1,131 @@
+"""Loss terms of the sky-aware method and their weighted sum (weights in ``warpsky.config.LossConfig``).
+
+Images are [..., H, W, 3] (the rasteriser's layout), linear RGB in [0, 1]; masks are
+[..., H, W] or [..., H, W, 1], bool or float weights in [0, 1]. Masked means divide by the mask's
+sum (times the channels) and are 0 when the mask is empty.
+"""
+
+from __future__ import annotations
+
+import torch
+from kornia.metrics import ssim as _ssim_map
+
+from warpsky.config import LossConfig
+from warpsky.ops.cubemap import pad_cubemap
+
+
+def _mask(mask: torch.Tensor, image: torch.Tensor, name: str) -> torch.Tensor:
+    """``mask`` as float weights [..., H, W, 1] matching ``image`` [..., H, W, C]."""
+    if mask.shape == image.shape[:-1]:
+        mask = mask.unsqueeze(-1)
+    if mask.shape != image.shape[:-1] + (1,):
+        raise ValueError(f"{name} must be {tuple(image.shape[:-1])} or with a trailing 1, got {tuple(mask.shape)}")
+    return mask.to(image.dtype)
+
+
+def _check_images(pred: torch.Tensor, target: torch.Tensor) -> None:
+    if pred.shape != target.shape or pred.ndim < 3 or pred.shape[-1] != 3:
+        raise ValueError(f"pred and target must both be [..., H, W, 3], got {tuple(pred.shape)} and {tuple(target.shape)}")
+
+
+def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean |pred - target| over the pixels (and channels) where ``mask`` is set."""
+    _check_images(pred, target)
+    w = _mask(mask, pred, "mask")
+    return (w * (pred - target).abs()).sum() / (w.sum() * pred.shape[-1]).clamp_min(1e-12)
+
+
+def masked_dssim(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, window: int = 11) -> torch.Tensor:
+    """1 - mean SSIM over the masked pixels.
+
+    Before the SSIM windows run, unmasked pixels of ``pred`` are replaced by ``target``, so
+    transient pixels add no error (and get no gradient) even in windows that straddle the mask
+    edge. SSIM: Gaussian window of ``window`` taps (sigma 1.5), data range 1, reflect padding
+    (kornia), eps 0 (the constants c1, c2 keep the ratio finite), so identical images give 0.
+    """
+    _check_images(pred, target)
+    w = _mask(mask, pred, "mask")
+    filled = w * pred + (1.0 - w) * target
+    h, wd = pred.shape[-3:-1]
+    to_bchw = lambda x: x.reshape(-1, h, wd, x.shape[-1]).permute(0, 3, 1, 2)  # noqa: E731
+    ssim = _ssim_map(to_bchw(filled), to_bchw(target), window, max_val=1.0, eps=0.0)  # [B, 3, H, W]
+    wb = to_bchw(w)
+    return 1.0 - (wb * ssim).sum() / (wb.sum() * 3).clamp_min(1e-12)
+
+
+def sky_opacity_loss(alpha: torch.Tensor, sky_mask: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """L_o = -mean over sky pixels of log(1 - (1 - eps) O), O = accumulated opacity [..., H, W, 1].
+
+    The cross-entropy of O against the target "transparent" on sky pixels: 0 at O = 0, -log(eps)
+    at O = 1, finite gradient (at most (1 - eps) / eps) everywhere.
+    """
+    if alpha.shape[-1] != 1:
+        raise ValueError(f"alpha must be [..., H, W, 1], got {tuple(alpha.shape)}")
+    w = _mask(sky_mask, alpha, "sky_mask")
+    ce = -torch.log((1.0 - alpha) + eps * alpha)  # = 1 - (1 - eps) O, exact at O = 0 and O = 1
+    return (w * ce).sum() / w.sum().clamp_min(1e-12)
+
+
+def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tensor:
+    """TV of a cubemap [..., 6, C, L, L]: mean squared difference of horizontally adjacent
+    texels plus that of vertically adjacent texels.
+
+    With ``seamless`` the pairs across the 12 face edges count too (each from both faces), via
+    the one-texel border of ``pad_cubemap``; without it, only pairs inside faces.
+    """
+    if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
+        raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
+    if seamless:
+        p = pad_cubemap(cubemap)
+        dx = p[..., 1:-1, 1:] - p[..., 1:-1, :-1]
+        dy = p[..., 1:, 1:-1] - p[..., :-1, 1:-1]
+    else:
+        dx = cubemap[..., :, 1:] - cubemap[..., :, :-1]
+        dy = cubemap[..., 1:, :] - cubemap[..., :-1, :]
+    zero = cubemap.new_zeros(())
+    return (dx.square().mean() if dx.numel() else zero) + (dy.square().mean() if dy.numel() else zero)
+
+
+def mutual_distillation(l_s: torch.Tensor, l_b: torch.Tensor) -> torch.Tensor:
+    """L_md = mean |l_s - l_b| (both embeddings receive gradients)."""
+    if l_s.shape != l_b.shape:
+        raise ValueError(f"l_s and l_b must have one shape, got {tuple(l_s.shape)} and {tuple(l_b.shape)}")
+    return (l_s - l_b).abs().mean()
+
+
+def sky_aware_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    alpha: torch.Tensor,
+    transient_mask: torch.Tensor,
+    sky_mask: torch.Tensor,
+    l_s: torch.Tensor,
+    l_b: torch.Tensor,
+    implicit_cubemap: torch.Tensor | None,
+    config: LossConfig | None = None,
+    *,
+    sky_module: bool = True,
+) -> dict[str, torch.Tensor]:
+    """All terms and ``"total"`` = lambda1 L1 + lambda2 (1 - SSIM) + lambda3 L_o + lambda4 TV +
+    lambda5 L_md for one composed image ``pred`` [H, W, 3] against the photo ``target``.
+
+    ``transient_mask`` marks pixels to ignore (people, cars: neither sky nor static); ``alpha`` is
+    the accumulated Gaussian opacity [H, W, 1]; ``implicit_cubemap`` is T_sky [6, C, L, L], None
+    without one (then no TV). ``sky_module=False`` (Gaussians model the sky) drops L_o.
+    Switched-off terms are absent from the dict.
+    """
+    cfg = config or LossConfig()
+    keep = 1.0 - _mask(transient_mask, pred, "transient_mask") if cfg.pseudo_masks else torch.ones_like(pred[..., :1])
+    terms = {"l1": masked_l1(pred, target, keep), "dssim": masked_dssim(pred, target, keep, cfg.ssim_window)}
+    weights = {"l1": cfg.lambda_l1, "dssim": cfg.lambda_ssim}
+    if sky_module:
+        terms["opacity"] = sky_opacity_loss(alpha, sky_mask, cfg.opacity_eps)
+        weights["opacity"] = cfg.lambda_opacity
+    if cfg.tv and implicit_cubemap is not None:
+        terms["tv"] = total_variation(implicit_cubemap)
+        weights["tv"] = cfg.lambda_tv
+    if cfg.mutual_distillation:
+        terms["md"] = mutual_distillation(l_s, l_b)
+        weights["md"] = cfg.lambda_md
+    terms["total"] = sum(weights[k] * terms[k] for k in weights)
+    return terms
