@@ -1,0 +1,192 @@
+"""SkyAwareModel and its parts: shapes, ablation switches, gradients, config round trip."""
+
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+
+from warpsky.config import ABLATIONS, Config, LossConfig, ModelConfig
+from warpsky.models import SkyAwareModel, positional_encoding
+from warpsky.models.appearance import SH_C0, bake_residual, dc_colors, init_gaussian_features
+
+SMALL = ModelConfig(
+    embedding_dim=8,
+    encoder_input_size=32,
+    encoder_channels=(4, 8),
+    cubemap_channels=3,
+    cubemap_size=8,
+    sky_hidden=16,
+    direction_freqs=2,
+    fine_sky_input_size=8,
+    fine_sky_channels=(4, 4),
+    fine_sky_dim=6,
+    feature_freqs=2,
+    appearance_hidden=16,
+)
+
+
+def small(**changes) -> SkyAwareModel:
+    torch.manual_seed(0)
+    return SkyAwareModel(dataclasses.replace(SMALL, **changes))
+
+
+def inputs(b=1, h=20, w=30):
+    g = torch.Generator().manual_seed(1)
+    photo = torch.rand(b, 3, h, w, generator=g)
+    sky = torch.zeros(b, 1, h, w)
+    sky[..., : h // 2, :] = 1
+    return photo, sky, 1 - sky
+
+
+def gaussians(model, n=50):
+    g = torch.Generator().manual_seed(2)
+    means = torch.randn(n, 3, generator=g)
+    sh = 0.3 * torch.randn(n, 4, 3, generator=g)
+    return means, sh, model.init_features(means)
+
+
+def test_shapes():
+    m = small()
+    a = m(*inputs(b=2))
+    E = SMALL.embedding_dim
+    assert a.l_s.shape == (2, E) and a.l_b.shape == (2, E)
+    assert a.l_sf.shape == (2, E + SMALL.fine_sky_dim)
+    assert a.sky_cubemap.shape == (2, 6, 3, 8, 8)
+    assert 0 < a.sky_cubemap.min() and a.sky_cubemap.max() < 1
+    means, sh, F = gaussians(m)
+    assert F.shape == (50, 3 + 6 * SMALL.feature_freqs)
+    assert m.bake_colors(sh, F, a, index=1).shape == sh.shape
+    assert m.bake_colors(sh[:, 0], F, a).shape == (50, 3)
+    assert m.sky_colors(torch.randn(4, 5, 3), a).shape == (4, 5, 3)
+
+
+def test_positional_encoding_values():
+    x = torch.tensor([[0.5, 0.0, -0.25]])
+    s = math.sqrt(0.5)
+    expected = torch.tensor([[0.5, 0.0, -0.25, 1.0, 0.0, -s, 0.0, 1.0, s]])
+    torch.testing.assert_close(positional_encoding(x, 1), expected)
+    assert positional_encoding(torch.zeros(7, 3), 4).shape == (7, 27)
+    F = init_gaussian_features(torch.tensor([[0.0, 0.0, 0.0], [4.0, 2.0, 1.0]]), 0)
+    torch.testing.assert_close(F, torch.tensor([[-1.0, -0.5, -0.25], [1.0, 0.5, 0.25]]))
+
+
+def test_bake_moves_the_rendered_dc_colour_by_the_residual():
+    sh = torch.randn(10, 9, 3)
+    r = torch.randn(10, 3)
+    baked = bake_residual(sh, r)
+    torch.testing.assert_close(dc_colors(baked), dc_colors(sh) + r)
+    assert torch.equal(baked[:, 1:], sh[:, 1:])
+    torch.testing.assert_close(dc_colors(sh), SH_C0 * sh[:, 0] + 0.5)
+
+
+def param_names(m):
+    return {n for n, _ in m.named_parameters()}
+
+
+def test_no_sky_module_removes_sky_and_fine_encoder():
+    full, off = small(), small(sky_module=False)
+    assert any(n.startswith("sky.") for n in param_names(full))
+    assert not any(n.startswith(("sky.", "fine_sky.")) for n in param_names(off))
+    a = off(*inputs())
+    assert a.sky_cubemap is None and torch.equal(a.l_sf, a.l_s)
+    with pytest.raises(ValueError, match="sky"):
+        off.sky_colors(torch.randn(3, 3), a)
+
+
+def test_no_implicit_cubemap_uses_directions():
+    m = small(implicit_cubemap=False)
+    assert m.sky.implicit is None and "sky.implicit" not in param_names(m)
+    assert "sky.implicit" in param_names(small())
+    a = m(*inputs())
+    assert a.sky_cubemap.shape == (1, 6, 3, 8, 8)
+    assert not torch.allclose(a.sky_cubemap[0, 0], a.sky_cubemap[0, 1])  # depends on direction
+
+
+def test_fine_sky_encoder_switch():
+    m, off = small(), small(fine_sky_encoder=False)
+    assert "fine_sky.head.weight" in param_names(m) and not any(n.startswith("fine_sky") for n in param_names(off))
+    photo, sky, static = inputs()
+    for model, sees_sky in ((m, True), (off, False)):
+        l_s, l_b = model.encode(photo, sky, static)
+        means, sh, F = gaussians(model)
+        c1 = torch.zeros(1, 6, 3, 8, 8)
+        c2 = torch.ones(1, 6, 3, 8, 8)
+        b1 = model.bake_colors(sh, F, model.appearance_from(l_s, l_b, sky_cubemap=c1))
+        b2 = model.bake_colors(sh, F, model.appearance_from(l_s, l_b, sky_cubemap=c2))
+        assert (not torch.allclose(b1, b2)) == sees_sky
+    assert off(photo, sky, static).l_sf.shape == (1, SMALL.embedding_dim)
+
+
+def test_no_feature_switch():
+    m = small(gaussian_features=False)
+    means, sh, F = gaussians(m)
+    assert F is None and m.feature_dim == 0
+    assert m.appearance.gaussian_in.in_features == 3
+    assert m.bake_colors(sh, None, m(*inputs())).shape == sh.shape
+    with pytest.raises(ValueError, match="features"):
+        m.bake_colors(sh, torch.zeros(50, 3), m(*inputs()))
+
+
+@pytest.mark.parametrize("ablation", ["full", "no_sky_module", "no_implicit_cubemap", "no_fine_sky_encoder", "no_feature"])
+def test_gradients_reach_every_parameter(ablation):
+    from warpsky.losses import total_variation
+
+    cfg = Config(model=SMALL).ablation(ablation).model
+    torch.manual_seed(0)
+    m = SkyAwareModel(cfg)
+    a = m(*inputs())
+    means, sh, F = gaussians(m)
+    loss = m.bake_colors(sh, F, a).square().sum()
+    if a.sky_cubemap is not None:
+        loss = loss + m.sky_colors(torch.randn(64, 3), a).sum()
+        if m.sky.implicit is not None:
+            loss = loss + total_variation(m.sky.implicit)
+    loss.backward()
+    missing = [n for n, p in m.named_parameters() if p.grad is None or p.grad.abs().max() == 0]
+    assert missing == []
+
+
+def test_bad_model_inputs_raise():
+    m = small()
+    photo, sky, static = inputs()
+    with pytest.raises(ValueError, match="photo"):
+        m(photo[:, :2], sky, static)
+    with pytest.raises(ValueError, match="sky_mask"):
+        m(photo, sky[..., :5], static)
+    with pytest.raises(ValueError, match="static_mask"):
+        m(photo, sky, static[0])
+    l_s, l_b = m.encode(photo, sky, static)
+    nan = torch.full((1, 6, 3, 8, 8), float("nan"))
+    with pytest.raises(ValueError, match="sky_cubemap"):
+        m.appearance_from(l_s, l_b, sky_cubemap=nan)
+    with pytest.raises(ValueError, match="sky_cubemap"):
+        m.appearance_from(l_s, l_b, sky_cubemap=torch.zeros(1, 6, 3, 8))
+    with pytest.raises(ValueError, match="l_s"):
+        m.sky(torch.zeros(1, 5))
+    with pytest.raises(ValueError, match="means"):
+        m.init_features(torch.zeros(4, 2))
+
+
+def test_config_json_round_trip_and_ablations():
+    cfg = Config(model=SMALL, loss=LossConfig(lambda_md=0.5)).ablation("no_tv")
+    back = Config.from_json(cfg.to_json())
+    assert back == cfg and back.loss.tv is False and back.model.encoder_channels == (4, 8)
+    assert Config.from_json("{}") == Config()
+    assert set(ABLATIONS) == {
+        "full", "no_sky_module", "no_implicit_cubemap", "no_fine_sky_encoder", "no_feature", "no_tv",
+        "no_mutual_distillation", "no_pseudo_masks",
+    }
+    for name in ABLATIONS:
+        changed = Config().ablation(name).to_dict()
+        diff = [(k, f) for k in ("model", "loss") for f, v in changed[k].items() if v != Config().to_dict()[k][f]]
+        assert len(diff) == (0 if name == "full" else 1)
+    with pytest.raises(ValueError, match="unknown"):
+        Config.from_json(json.dumps({"model": {"cubemap_sise": 4}}))
+    with pytest.raises(ValueError, match="cubemap_size"):
+        Config.from_json(json.dumps({"model": {"cubemap_size": "4"}}))
+    with pytest.raises(ValueError, match="tv"):
+        Config.from_json(json.dumps({"loss": {"tv": 1}}))
+    with pytest.raises(ValueError, match="name"):
+        Config().ablation("no_such")
