@@ -123,7 +123,7 @@ def test_no_feature_switch():
     m = small(gaussian_features=False)
     means, sh, F = gaussians(m)
     assert F is None and m.feature_dim == 0
-    assert m.appearance.gaussian_in.in_features == 3
+    assert m.appearance_mlp.gaussian_in.in_features == 3
     assert m.bake_colors(sh, None, m(*inputs())).shape == sh.shape
     with pytest.raises(ValueError, match="features"):
         m.bake_colors(sh, torch.zeros(50, 3), m(*inputs()))
@@ -190,3 +190,7 @@ def test_config_json_round_trip_and_ablations():
         Config.from_json(json.dumps({"loss": {"tv": 1}}))
     with pytest.raises(ValueError, match="name"):
         Config().ablation("no_such")
+    with pytest.raises(ValueError, match="ssim_window"):
+        LossConfig(ssim_window=4)
+    with pytest.raises(ValueError, match="cubemap_size"):
+        ModelConfig(cubemap_size=0)

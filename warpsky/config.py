@@ -63,6 +63,18 @@ class ModelConfig:
     gaussian_features: bool = True
     """Off ("w/o feature F"): the appearance MLP reads no per-Gaussian feature."""
 
+    def __post_init__(self):
+        for name in ("embedding_dim", "encoder_input_size", "cubemap_channels", "cubemap_size", "sky_hidden",
+                     "fine_sky_input_size", "fine_sky_dim", "appearance_hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("direction_freqs", "feature_freqs"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ModelConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("encoder_channels", "fine_sky_channels"):
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise ValueError(f"ModelConfig.{name} must be a non-empty tuple of positive ints, got {getattr(self, name)}")
+
 
 @dataclass(frozen=True)
 class LossConfig:
@@ -90,6 +102,15 @@ class LossConfig:
     pseudo_masks: bool = True
     """Off ("w/o pseudo masks"): the photometric terms supervise every pixel (transient ones
     included); sky and building masks still feed the encoders and L_o."""
+
+    def __post_init__(self):
+        for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_tv", "lambda_md"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"LossConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.ssim_window < 1 or self.ssim_window % 2 == 0:
+            raise ValueError(f"LossConfig.ssim_window must be odd and positive, got {self.ssim_window}")
+        if not 0 < self.opacity_eps < 1:
+            raise ValueError(f"LossConfig.opacity_eps must be in (0, 1), got {self.opacity_eps}")
 
 
 ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {

@@ -78,7 +78,7 @@ class SkyAwareModel(nn.Module):
         self.fine_sky = FineSkyEncoder(cfg.fine_sky_dim, cfg.fine_sky_input_size, cfg.fine_sky_channels) if use_fine else None
         self.fine_sky_dim = E + cfg.fine_sky_dim if use_fine else E
         self.feature_dim = encoding_dim(cfg.feature_freqs) if cfg.gaussian_features else 0
-        self.appearance = AppearanceMLP(self.feature_dim, self.fine_sky_dim + E, cfg.appearance_hidden)
+        self.appearance_mlp = AppearanceMLP(self.feature_dim, self.fine_sky_dim + E, cfg.appearance_hidden)
 
     def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(l_s [B, E], l_b [B, E]) of photos [B, 3, H, W] (linear RGB in [0, 1]) with their sky
@@ -118,7 +118,7 @@ class SkyAwareModel(nn.Module):
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
         colour residual baked into the DC term: same shape, ready for the rasteriser."""
         code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
-        return bake_residual(sh, self.appearance(dc_colors(sh), features, code))
+        return bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
 
     def sky_colors(self, directions: torch.Tensor, appearance: Appearance, index: int = 0) -> torch.Tensor:
         """Sky colour [..., 3] along world directions [..., 3] for image ``index`` (seamless
