@@ -28,9 +28,9 @@ import functools
 import torch
 import warp as wp
 
-wp.config.quiet = True
-
 from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
+
+wp.config.quiet = True
 
 FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
