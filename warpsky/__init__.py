@@ -4,4 +4,7 @@ The public renderer is :func:`warpsky.rasterize`; the command line is ``warpsky`
 ``warpsky --help``).
 """
 
+from .render import rasterize
+
 __version__ = "0.1.0"
+__all__ = ["rasterize"]

@@ -1,0 +1,75 @@
+"""Tile binning stage (not differentiable): per-tile, depth-sorted lists of Gaussians."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import warp as wp
+
+from warpsky.kernels import binning as K
+
+from .interop import on_stream, to_warp, warp_device
+
+
+@dataclass
+class TileBins:
+    """Gaussians per image tile, front to back.
+
+    ranges [tiles_y * tiles_x, 2] int32: [start, end) of each tile's run in ``gauss_ids``;
+    gauss_ids [M] int32: Gaussian index of each (tile, Gaussian) intersection, sorted by tile
+    then depth; tiles_x, tiles_y: the tile grid.
+    """
+
+    ranges: torch.Tensor
+    gauss_ids: torch.Tensor
+    tiles_x: int
+    tiles_y: int
+    tile_size: int
+
+    @property
+    def num_intersections(self) -> int:
+        return int(self.gauss_ids.shape[0])
+
+
+def bin_gaussians(means2d, radii, depths, width: int, height: int, tile_size: int) -> TileBins:
+    """Sort the (tile, Gaussian) intersections of projected Gaussians.
+
+    means2d [N,2], radii [N] int32, depths [N] (positive where radius > 0). The one host sync
+    of a frame happens here: the intersection count (the last prefix sum) is read back to size
+    the key buffers (2x count, as the radix sort needs). Everything else stays on the device.
+    """
+    dev = means2d.device
+    wdev = warp_device(dev)
+    tiles_x = (width + tile_size - 1) // tile_size
+    tiles_y = (height + tile_size - 1) // tile_size
+    n_tiles = tiles_x * tiles_y
+    n = means2d.shape[0]
+    ranges = torch.zeros(n_tiles, 2, dtype=torch.int32, device=dev)
+    empty = TileBins(ranges, torch.zeros(0, dtype=torch.int32, device=dev), tiles_x, tiles_y, tile_size)
+    if n == 0:
+        return empty
+    w_means2d = to_warp(means2d, wp.vec2)
+    w_radii = to_warp(radii)
+    counts = torch.empty(n, dtype=torch.int32, device=dev)
+    ends = torch.empty(n, dtype=torch.int32, device=dev)
+    with on_stream(dev):
+        wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_radii, tile_size, tiles_x, tiles_y],
+                  outputs=[to_warp(counts)], device=wdev)
+        wp.utils.array_scan(to_warp(counts), to_warp(ends), inclusive=True)
+    total = int(ends[-1].item())  # the frame's one host sync
+    if total == 0:
+        return empty
+    keys = torch.empty(2 * total, dtype=torch.int64, device=dev)
+    ids = torch.empty(2 * total, dtype=torch.int32, device=dev)
+    w_keys = to_warp(keys)
+    depth_bits = depths.detach().contiguous().view(torch.int32)
+    with on_stream(dev):
+        wp.launch(K.emit_intersections, dim=n,
+                  inputs=[w_means2d, w_radii, to_warp(depth_bits), to_warp(ends), tile_size, tiles_x, tiles_y],
+                  outputs=[w_keys, to_warp(ids)], device=wdev)
+        # Sort only the bits in use: 32 of depth, and as many as the largest tile id needs.
+        end_bit = 32 + max(1, (n_tiles - 1).bit_length())
+        wp.utils.radix_sort_pairs(w_keys, to_warp(ids), total, begin_bit=0, end_bit=end_bit)
+        wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total], outputs=[to_warp(ranges)], device=wdev)
+    return TileBins(ranges, ids[:total], tiles_x, tiles_y, tile_size)

@@ -1,0 +1,95 @@
+"""Blending stage: sorted per-tile Gaussians -> premultiplied image, alpha and depth."""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from warpsky.kernels.blend import blend_backward, blend_forward
+
+from .binning import TileBins
+from .interop import on_stream, to_warp, warp_device
+
+
+class _BlendTiles(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, colors, opacities, depths, bins: TileBins, width, height, grad_sink):
+        dev = means2d.device
+        n_pix = width * height
+        rgb = torch.zeros(n_pix, 3, device=dev)
+        depth = torch.zeros(n_pix, device=dev)
+        t_final = torch.ones(n_pix, device=dev)
+        last = torch.full((n_pix,), -1, dtype=torch.int32, device=dev)
+        gaussians = [to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3), to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths)]
+        common = [to_warp(bins.ranges), to_warp(bins.gauss_ids), *gaussians, width, height, bins.tile_size, bins.tiles_x]
+        per_tile = bins.tile_size * bins.tile_size
+        dim = bins.tiles_x * bins.tiles_y * per_tile
+        if bins.num_intersections:
+            with on_stream(dev):
+                wp.launch(blend_forward, dim=dim, inputs=common,
+                          outputs=[to_warp(rgb, wp.vec3), to_warp(depth), to_warp(t_final), to_warp(last)],
+                          device=warp_device(dev), block_dim=_block_dim(dev, per_tile))
+        ctx.save_for_backward(means2d, conics, colors, opacities, depths, t_final, last)
+        ctx.bins = bins
+        ctx.size = (width, height)
+        ctx.grad_sink = grad_sink
+        alpha = 1.0 - t_final
+        return rgb.view(height, width, 3), alpha.view(height, width, 1), depth.view(height, width, 1)
+
+    @staticmethod
+    def backward(ctx, v_rgb, v_alpha, v_depth):
+        means2d, conics, colors, opacities, depths, t_final, last = ctx.saved_tensors
+        bins = ctx.bins
+        width, height = ctx.size
+        dev = means2d.device
+        n_pix = width * height
+        grads = {name: torch.zeros_like(t) for name, t in
+                 (("means2d", means2d), ("conics", conics), ("colors", colors), ("opacities", opacities), ("depths", depths))}
+        means2d_abs = torch.zeros_like(means2d)
+        if bins.num_intersections:
+            per_tile = bins.tile_size * bins.tile_size
+            cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev), _cotangent(v_depth, n_pix, None, dev)]
+            with on_stream(dev):
+                wp.launch(
+                    blend_backward, dim=bins.tiles_x * bins.tiles_y * per_tile,
+                    inputs=[
+                        to_warp(bins.ranges), to_warp(bins.gauss_ids), to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3),
+                        to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths), width, height, bins.tile_size,
+                        bins.tiles_x, to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]),
+                    ],
+                    outputs=[
+                        to_warp(grads["means2d"], wp.vec2), to_warp(means2d_abs, wp.vec2), to_warp(grads["conics"], wp.vec3),
+                        to_warp(grads["colors"], wp.vec3), to_warp(grads["opacities"]), to_warp(grads["depths"]),
+                    ],
+                    device=warp_device(dev), block_dim=_block_dim(dev, per_tile),
+                )
+        if ctx.grad_sink is not None:
+            ctx.grad_sink["means2d_absgrad"] = means2d_abs
+        return grads["means2d"], grads["conics"], grads["colors"], grads["opacities"], grads["depths"], None, None, None, None
+
+
+def _block_dim(dev: torch.device, per_tile: int) -> int | None:
+    """One CUDA block per image tile; the CPU ignores blocks."""
+    return per_tile if dev.type == "cuda" else None
+
+
+def _cotangent(g: torch.Tensor | None, n_pix: int, d: int | None, dev: torch.device) -> torch.Tensor:
+    """Flattened float32 cotangent [n_pix(, d)], zeros when autograd passed None."""
+    shape = (n_pix,) if d is None else (n_pix, d)
+    return torch.zeros(shape, device=dev) if g is None else g.float().reshape(shape).contiguous()
+
+
+def blend_tiles(means2d, conics, colors, opacities, depths, bins: TileBins, width: int, height: int, grad_sink: dict | None = None):
+    """Blend binned Gaussians front to back.
+
+    Args:
+        means2d [N,2], conics [N,3], colors [N,3], opacities [N], depths [N]: float32.
+        bins: the output of ``bin_gaussians`` for these Gaussians.
+        grad_sink: a dict that receives ``"means2d_absgrad"`` [N,2] (sum over pixels of
+            |d loss / d means2d|) during backward, for densification.
+
+    Returns:
+        rgb [H,W,3] premultiplied (no background), alpha [H,W,1] = 1 - T, depth [H,W,1] =
+        sum_i w_i z_i (not normalised by alpha). Differentiable w.r.t. all Gaussian inputs.
+    """
+    return _BlendTiles.apply(means2d, conics, colors, opacities, depths, bins, int(width), int(height), grad_sink)
