@@ -1,0 +1,15 @@
+"""Shared fixtures: every kernel test runs on "cpu" and, when present, on "cuda:0"."""
+
+import pytest
+import torch
+import warp as wp
+
+wp.config.quiet = True
+wp.init()
+
+DEVICES = ["cpu"] + (["cuda:0"] if torch.cuda.is_available() and wp.get_cuda_device_count() > 0 else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request) -> torch.device:
+    return torch.device(request.param)

@@ -1,0 +1,51 @@
+"""Rung 2: warpsky.rasterize (Warp, float32) against the float64 brute-force twin."""
+
+import pytest
+import torch
+
+from compare import assert_forward_close, assert_grads_close, render_both
+from scenes import random_scene
+
+
+@pytest.mark.parametrize("sh_degree", [None, 0, 1, 2, 3])
+@pytest.mark.parametrize("background", [None, "color", "image"])
+def test_matches_reference(device, sh_degree, background):
+    scene = random_scene(n=40, width=37, height=29, seed=sh_degree or 0, sh_degree=sh_degree, background=background, device=device)
+    out_w, out_r, g_w, g_r, _ = render_both(scene)
+    assert_forward_close(out_w, out_r, atol=1e-4)
+    assert_grads_close(g_w, g_r, rtol=1e-3)
+
+
+@pytest.mark.parametrize("width,height,tile_size", [(16, 16, 16), (50, 21, 16), (33, 47, 8), (40, 30, 32), (9, 7, 1)])
+def test_image_and_tile_sizes(device, width, height, tile_size):
+    scene = random_scene(n=30, width=width, height=height, seed=width, device=device)
+    scene.kwargs["tile_size"] = tile_size
+    out_w, out_r, g_w, g_r, _ = render_both(scene)
+    assert_forward_close(out_w, out_r)
+    assert_grads_close(g_w, g_r)
+
+
+def test_many_overlapping_gaussians(device):
+    """Dense, opaque scene: long per-pixel lists and pixels that stop early (T <= 1e-4)."""
+    scene = random_scene(n=400, width=32, height=24, seed=7, spread=0.3, scale_range=(0.1, 0.3), device=device)
+    scene.opacities = torch.full_like(scene.opacities, 0.9)
+    out_w, out_r, g_w, g_r, meta = render_both(scene)
+    assert float(out_r[1].max()) > 0.999, "the scene should saturate some pixels"
+    assert_forward_close(out_w, out_r)
+    assert_grads_close(g_w, g_r)
+
+
+def test_meta_outputs(device):
+    scene = random_scene(n=25, device=device).to(torch.float32, requires_grad=True)
+    import warpsky
+    rgb, alpha, meta = warpsky.rasterize(*scene.args(), absgrad=True)
+    assert meta["depth"].shape == (scene.height, scene.width, 1)
+    assert meta["radii"].shape == (25,) and meta["radii"].dtype == torch.int32
+    assert meta["means2d"].shape == (25, 2) and meta["depths"].shape == (25,)
+    (rgb.sum() + alpha.sum()).backward()
+    grad2d, absgrad = meta["means2d"].grad, meta["means2d_absgrad"]
+    assert grad2d.shape == (25, 2) and absgrad.shape == (25, 2)
+    visible = meta["radii"] > 0
+    assert bool((absgrad >= grad2d.abs() - 1e-6).all()), "|sum| <= sum |.|"
+    assert float(grad2d[~visible].abs().sum()) == 0.0
+    assert float(absgrad[visible].sum()) > 0.0

@@ -1,0 +1,143 @@
+"""Each Warp stage on its own: projection and SH (generated adjoints, verified here) and tile
+binning, against the float64 reference and finite differences."""
+
+import pytest
+import torch
+
+from warpsky import reference
+from warpsky.ops import bin_gaussians, eval_sh, project_gaussians
+
+from scenes import random_scene
+
+
+def _projection_loss(cot, means, quats, scales, opacities, scene, fn):
+    m2, cn, z = fn(means, quats, scales, opacities, scene)[:3]
+    return (m2 * cot[0]).sum() + (cn * cot[1]).sum() + (z * cot[2]).sum()
+
+
+def _warp_project(means, quats, scales, opacities, s):
+    return project_gaussians(means, quats, scales, opacities, s.viewmat, s.K, s.width, s.height)
+
+
+def _ref_project(means, quats, scales, opacities, s):
+    return reference.project(means, quats, scales, s.viewmat, s.K, s.width, s.height)
+
+
+def test_projection_matches_reference(device):
+    s = random_scene(n=60, width=40, height=30, seed=11, device=device)
+    m2, cn, z, radii = _warp_project(s.means, s.quats, s.scales, s.opacities, s)
+    r = s.to(torch.float64, device="cpu")
+    rm2, rcn, rz, valid = _ref_project(r.means, r.quats, r.scales, r.opacities, r)
+    vis = (radii > 0).cpu()
+    assert int(vis.sum()) >= 50, "most Gaussians of the scene should be visible"
+    assert bool(valid[vis].all())
+    torch.testing.assert_close(m2.cpu().double()[vis], rm2[vis], rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(cn.cpu().double()[vis], rcn[vis], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(z.cpu().double()[vis], rz[vis], rtol=1e-6, atol=1e-6)
+
+
+def test_radius_bounds_every_touched_pixel(device):
+    """Every pixel where the reference gives alpha >= 1/255 lies within the Warp radius."""
+    s = random_scene(n=30, width=40, height=30, seed=5, device=device)
+    m2, _, _, radii = _warp_project(s.means, s.quats, s.scales, s.opacities, s)
+    r = s.to(torch.float64, device="cpu")
+    rm2, rcn, _, valid = _ref_project(r.means, r.quats, r.scales, r.opacities, r)
+    ys, xs = torch.meshgrid(torch.arange(30) + 0.5, torch.arange(40) + 0.5, indexing="ij")
+    checked = 0
+    for i in torch.nonzero(valid).flatten().tolist():
+        dx, dy = rm2[i, 0] - xs, rm2[i, 1] - ys
+        sigma = 0.5 * (rcn[i, 0] * dx**2 + rcn[i, 2] * dy**2) + rcn[i, 1] * dx * dy
+        touched = r.opacities[i] * torch.exp(-sigma) >= 1 / 255
+        if touched.any():
+            checked += 1
+            dist = torch.sqrt(dx[touched] ** 2 + dy[touched] ** 2).max()
+            assert float(dist) <= float(radii[i]), f"Gaussian {i}: pixel at {float(dist):.2f} px, radius {int(radii[i])}"
+    assert checked >= 20
+
+
+@pytest.mark.parametrize("wrt", ["means", "quats", "scales"])
+def test_projection_gradient(device, wrt):
+    """Generated adjoint vs the float64 reference's autograd, and vs central differences of the
+    Warp forward itself (float32, so a loose tolerance on a few coordinates)."""
+    s = random_scene(n=40, width=40, height=30, seed=2, device=device)
+    g = torch.Generator().manual_seed(0)
+    vis = (_warp_project(s.means, s.quats, s.scales, s.opacities, s)[3] > 0).cpu()
+    cot = [torch.randn(40, 2, generator=g), torch.randn(40, 3, generator=g), torch.randn(40, generator=g)]
+    cot = [c * vis.reshape(-1, *([1] * (c.dim() - 1))) for c in cot]
+    params = {k: getattr(s, k).clone().requires_grad_(k == wrt) for k in ("means", "quats", "scales", "opacities")}
+    loss = _projection_loss([c.to(device) for c in cot], *params.values(), s, _warp_project)
+    (gw,) = torch.autograd.grad(loss, [params[wrt]])
+
+    r = s.to(torch.float64, device="cpu")
+    rparams = {k: getattr(r, k).clone().requires_grad_(k == wrt) for k in ("means", "quats", "scales", "opacities")}
+    rloss = _projection_loss([c.double() for c in cot], *rparams.values(), r, _ref_project)
+    (gr,) = torch.autograd.grad(rloss, [rparams[wrt]])
+    gw = gw.cpu().double()
+    assert float((gw - gr).norm() / gr.norm()) < 1e-4
+    torch.testing.assert_close(gw, gr, rtol=1e-3, atol=1e-4 * float(gr.abs().max()))
+
+    h = 1e-3
+    flat = params[wrt].detach().reshape(-1)
+    for idx in torch.randperm(flat.numel(), generator=g)[:6].tolist():
+        vals = []
+        for sign in (1, -1):
+            p = {k: v.detach().clone() for k, v in params.items()}
+            p[wrt].view(-1)[idx] += sign * h
+            vals.append(float(_projection_loss([c.to(device) for c in cot], *p.values(), s, _warp_project)))
+        fd = (vals[0] - vals[1]) / (2 * h)
+        assert fd == pytest.approx(float(gw.reshape(-1)[idx]), rel=2e-2, abs=2e-2), f"coordinate {idx}"
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_sh_matches_reference_and_gradients(device, degree):
+    s = random_scene(n=50, seed=degree, sh_degree=degree, device=device)
+    means = s.means.clone().requires_grad_()
+    coeffs = s.colors.clone().requires_grad_()
+    rgb = eval_sh(means, coeffs, s.viewmat, degree)
+    r = s.to(torch.float64, requires_grad=True, device="cpu")
+    rrgb = reference.sh_colors(r.means, r.colors, r.viewmat, degree)
+    torch.testing.assert_close(rgb.cpu().double(), rrgb.detach(), rtol=1e-5, atol=1e-6)
+    assert bool((rrgb == 0).any()) or degree == 0, "some channels should hit the clamp at 0"
+    cot = torch.randn(50, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    gm, gc = torch.autograd.grad((rgb * cot.float().to(device)).sum(), [means, coeffs])
+    rgm, rgc = torch.autograd.grad((rrgb * cot).sum(), [r.means, r.colors], allow_unused=True)
+    torch.testing.assert_close(gc.cpu().double(), rgc, rtol=1e-4, atol=1e-6)
+    if degree > 0:
+        torch.testing.assert_close(gm.cpu().double(), rgm, rtol=1e-3, atol=1e-5 * float(rgm.abs().max()))
+    else:
+        assert rgm is None and float(gm.abs().max()) == 0.0, "degree 0 does not depend on the view direction"
+
+
+def test_sh_higher_k_than_degree(device):
+    """K = 16 coefficients rendered at degree 1 use only the first four."""
+    s = random_scene(n=10, sh_degree=3, device=device)
+    full = eval_sh(s.means, s.colors, s.viewmat, 1)
+    cut = eval_sh(s.means, s.colors[:, :4].contiguous(), s.viewmat, 1)
+    torch.testing.assert_close(full, cut, rtol=0, atol=0)
+
+
+def test_binning_matches_brute_force(device):
+    s = random_scene(n=80, width=70, height=45, seed=9, device=device)
+    m2, _, z, radii = _warp_project(s.means, s.quats, s.scales, s.opacities, s)
+    ts = 16
+    bins = bin_gaussians(m2, radii, z, s.width, s.height, ts)
+    assert (bins.tiles_x, bins.tiles_y) == (5, 3)
+    ranges, ids = bins.ranges.cpu(), bins.gauss_ids.cpu()
+    m2, z, radii = m2.cpu(), z.cpu(), radii.cpu()
+    total = 0
+    for t in range(15):
+        tx, ty = t % 5, t // 5
+        want = []
+        for i in range(80):
+            r = int(radii[i])
+            if r <= 0:
+                continue
+            x0, x1 = int(torch.floor((m2[i, 0] - r) / ts)), int(torch.floor((m2[i, 0] + r) / ts)) + 1
+            y0, y1 = int(torch.floor((m2[i, 1] - r) / ts)), int(torch.floor((m2[i, 1] + r) / ts)) + 1
+            if x0 <= tx < x1 and y0 <= ty < y1:
+                want.append(i)
+        want.sort(key=lambda i: (float(z[i]), i))
+        got = ids[ranges[t, 0]:ranges[t, 1]].tolist()
+        assert got == want, f"tile {t}"
+        total += len(want)
+    assert bins.num_intersections == total > 80
