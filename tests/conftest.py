@@ -4,7 +4,8 @@ import pytest
 import torch
 import warp as wp
 
-wp.config.quiet = True
+# Report warnings only: no banner, no per-module load timings.
+wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
 DEVICES = ["cpu"] + (["cuda:0"] if torch.cuda.is_available() and wp.get_cuda_device_count() > 0 else [])

@@ -7,7 +7,8 @@ import contextlib
 import torch
 import warp as wp
 
-wp.config.quiet = True
+# Report warnings only: no banner, no per-module load timings.
+wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
 
