@@ -1,0 +1,145 @@
+"""Cubemap geometry and on-disk layouts (pure numpy).
+
+In memory a cubemap is float32 ``[6, 3, L, L]``: face, RGB, texel row, texel column, in linear
+light. Faces are ordered ``+X, -X, +Y, -Y, +Z, -Z`` (:data:`FACES`) and oriented as OpenGL cube
+maps: a direction ``r`` picks the face of its largest-magnitude component ``ma`` and
+
+    face  sc    tc    ma          s = (sc / |ma| + 1) / 2    column = s * L
+    +X    -rz   -ry   rx          t = (tc / |ma| + 1) / 2    row    = t * L
+    -X    +rz   -ry   rx
+    +Y    +rx   +rz   ry
+    -Y    +rx   -rz   ry
+    +Z    +rx   -ry   rz
+    -Z    -rx   -ry   rz
+
+Directions are in the world frame (COLMAP's). Texel ``(row i, column j)`` covers
+``s in [j, j+1) / L``, ``t in [i, i+1) / L``; its centre is at ``+0.5``.
+
+Image layouts (``[H, W, 3]`` float32, row 0 at the top), see docs/sky-files.md:
+
+- ``"cross"``: horizontal cross, 4L x 3L (width x height); row 0: ``+Y`` above ``+Z``;
+  row 1: ``-X +Z +X -Z``; row 2: ``-Y`` below ``+Z``; the rest is zero. Neighbouring faces meet
+  edge to edge without flips.
+- ``"strip"``: the six faces side by side in :data:`FACES` order, 6L x L.
+- ``"faces"``: six separate L x L images (handled in :mod:`warpsky.skyio.files`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: face order of the leading axis, and the suffixes of six-file sets.
+FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+FACE_SUFFIXES = ("px", "nx", "py", "ny", "pz", "nz")
+#: single-image layouts and their (width, height) in units of L.
+LAYOUT_SHAPES = {"cross": (4, 3), "strip": (6, 1)}
+#: (column, row) in units of L of each face in the cross, in FACES order.
+CROSS_CELLS = ((2, 1), (0, 1), (1, 0), (1, 2), (1, 1), (3, 1))
+
+# Per face: (axis of ma, sign of ma, (axis, sign) of sc, (axis, sign) of tc), from the table above.
+_FACE_AXES = (
+    (0, +1, (2, -1), (1, -1)),
+    (0, -1, (2, +1), (1, -1)),
+    (1, +1, (0, +1), (2, +1)),
+    (1, -1, (0, +1), (2, -1)),
+    (2, +1, (0, +1), (1, -1)),
+    (2, -1, (0, -1), (1, -1)),
+)
+
+
+def check_cubemap(cube: np.ndarray, name: str) -> np.ndarray:
+    """Return ``cube`` as float32 ``[6, 3, L, L]``; ValueError naming ``name`` on a bad shape,
+    NaN/Inf or negative texels."""
+    cube = np.asarray(cube, dtype=np.float32)
+    if cube.ndim != 4 or cube.shape[:2] != (6, 3) or cube.shape[2] != cube.shape[3] or cube.shape[2] == 0:
+        raise ValueError(f"{name}: a cubemap must have shape [6, 3, L, L], got {list(cube.shape)}")
+    check_texels(cube, name)
+    return cube
+
+
+def check_texels(values: np.ndarray, name: str) -> None:
+    """ValueError naming ``name`` if ``values`` holds NaN, Inf or negative numbers."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        raise ValueError(f"{name}: {int(bad.sum())} texel values are NaN or infinite")
+    if (values < 0).any():
+        raise ValueError(f"{name}: {int((values < 0).sum())} texel values are negative (min {values.min():g})")
+
+
+def face_st_to_direction(face: int, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit world directions ``[..., 3]`` of face coordinates ``s, t`` in [0, 1] on ``face``."""
+    ma_axis, ma_sign, (sc_axis, sc_sign), (tc_axis, tc_sign) = _FACE_AXES[face]
+    s = np.asarray(s, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    d = np.zeros(np.broadcast(s, t).shape + (3,))
+    d[..., ma_axis] = ma_sign
+    d[..., sc_axis] = sc_sign * (2.0 * s - 1.0)
+    d[..., tc_axis] = tc_sign * (2.0 * t - 1.0)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def texel_directions(size: int) -> np.ndarray:
+    """Unit world directions of every texel centre, float64 ``[6, L, L, 3]`` (face, row, col)."""
+    c = (np.arange(size) + 0.5) / size
+    t, s = np.meshgrid(c, c, indexing="ij")
+    return np.stack([face_st_to_direction(f, s, t) for f in range(6)])
+
+
+def direction_to_face_st(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Face index (int64), ``s`` and ``t`` in [0, 1] of world directions ``d [..., 3]``.
+
+    Ties between equal-magnitude components go to the lower axis (x, then y, then z).
+    """
+    d = np.asarray(d, dtype=np.float64)
+    axis = np.argmax(np.abs(d), axis=-1)
+    ma = np.take_along_axis(d, axis[..., None], axis=-1)[..., 0]
+    face = 2 * axis + (ma < 0)
+    s = np.empty(ma.shape)
+    t = np.empty(ma.shape)
+    for f, (_, _, (sc_axis, sc_sign), (tc_axis, tc_sign)) in enumerate(_FACE_AXES):
+        m = face == f
+        s[m] = (sc_sign * d[..., sc_axis][m] / np.abs(ma[m]) + 1.0) / 2.0
+        t[m] = (tc_sign * d[..., tc_axis][m] / np.abs(ma[m]) + 1.0) / 2.0
+    return face, s, t
+
+
+def detect_layout(width: int, height: int, name: str) -> str:
+    """``"cross"`` or ``"strip"`` from an image's aspect ratio; ValueError naming ``name`` otherwise."""
+    for layout, (w, h) in LAYOUT_SHAPES.items():
+        if width * h == height * w and width % w == 0 and width > 0:
+            return layout
+    raise ValueError(
+        f"{name}: a {width}x{height} image is neither a cross (4L x 3L) nor a strip (6L x L) cubemap"
+        + ("; a 2:1 image looks like an equirectangular panorama" if width == 2 * height else "")
+    )
+
+
+def face_size(width: int, height: int, layout: str, name: str) -> int:
+    """Face size L of a ``layout`` image of ``width x height``; ValueError naming ``name`` if it does not fit."""
+    w, h = LAYOUT_SHAPES[layout]
+    if width % w or height % h or width // w != height // h or width == 0:
+        raise ValueError(
+            f"{name}: a {layout} cubemap must be {w}L x {h}L pixels with square faces, got {width}x{height}"
+        )
+    return width // w
+
+
+def to_layout(cube: np.ndarray, layout: str) -> np.ndarray:
+    """Image ``[H, W, 3]`` float32 of cubemap ``[6, 3, L, L]`` in ``layout`` ("cross" or "strip")."""
+    size = cube.shape[-1]
+    w, h = LAYOUT_SHAPES[layout]
+    image = np.zeros((h * size, w * size, 3), dtype=np.float32)
+    for f, (col, row) in enumerate(_cells(layout)):
+        image[row * size : (row + 1) * size, col * size : (col + 1) * size] = cube[f].transpose(1, 2, 0)
+    return image
+
+
+def from_layout(image: np.ndarray, layout: str, name: str) -> np.ndarray:
+    """Cubemap ``[6, 3, L, L]`` float32 from an image ``[H, W, 3]`` in ``layout``."""
+    size = face_size(image.shape[1], image.shape[0], layout, name)
+    faces = [image[row * size : (row + 1) * size, col * size : (col + 1) * size] for col, row in _cells(layout)]
+    return np.ascontiguousarray(np.stack(faces).transpose(0, 3, 1, 2), dtype=np.float32)
+
+
+def _cells(layout: str) -> tuple[tuple[int, int], ...]:
+    return CROSS_CELLS if layout == "cross" else tuple((f, 0) for f in range(6))
