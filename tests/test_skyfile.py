@@ -295,3 +295,44 @@ def test_failed_write_keeps_the_old_file(tmp_path):
         raise RuntimeError("writer failed")
     assert target.read_bytes() == b"old"
     assert only_files(tmp_path) == ["sky.exr"]
+
+
+HDR_HEADER = b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n"
+
+
+def test_radiance_hdr_flat_and_rle(tmp_path):
+    # (128, 64, 32, e=129) is (1, 0.5, 0.25) * 2 ** (129 - 136) * 128 = (1, 0.5, 0.25); e = 0 is black
+    flat = bytes([128, 64, 32, 129, 0, 0, 0, 0, 128, 64, 32, 130, 1, 2, 3, 0] * 2)
+    (tmp_path / "flat.hdr").write_bytes(HDR_HEADER + b"-Y 2 +X 4\n" + flat)
+    expected_row = [[1, 0.5, 0.25], [0, 0, 0], [2, 1, 0.5], [0, 0, 0]]
+    np.testing.assert_array_equal(read_equirect(tmp_path / "flat.hdr"), np.array([expected_row] * 2, np.float32))
+    # new RLE, width 8: per channel runs (count > 128: repeat the next byte) and literals
+    row = bytes([2, 2, 0, 8])
+    row += bytes([128 + 8, 128])  # R: eight times 128
+    row += bytes([4, 0, 64, 128, 255, 128 + 4, 64])  # G: literal 0 64 128 255, then four 64
+    row += bytes([128 + 8, 32])  # B
+    row += bytes([128 + 8, 129])  # E
+    (tmp_path / "rle.hdr").write_bytes(HDR_HEADER + b"-Y 4 +X 8\n" + row * 4)
+    image = read_equirect(tmp_path / "rle.hdr")
+    assert image.shape == (4, 8, 3) and image.dtype == np.float32
+    first = image[0]
+    np.testing.assert_array_equal(first[:, 0], np.ones(8))
+    np.testing.assert_array_equal(first[:, 1], np.array([0, 64, 128, 255, 64, 64, 64, 64]) / 128)
+    np.testing.assert_array_equal(first[:, 2], np.full(8, 0.25))
+    np.testing.assert_array_equal(image, np.broadcast_to(first, (4, 8, 3)))
+
+
+@pytest.mark.parametrize(
+    "data, fault",
+    [
+        (b"P6\n", "not a Radiance HDR"),
+        (HDR_HEADER + b"+Y 2 +X 4\n" + bytes(32), "resolution line"),
+        (HDR_HEADER + b"-Y 2 +X 4\n" + bytes(20), "truncated at scanline 1"),
+        (HDR_HEADER + b"-Y 1 +X 8\n" + bytes([2, 2, 0, 8, 128 + 9, 1]), "bad run-length"),
+    ],
+)
+def test_bad_radiance_hdr(tmp_path, data, fault):
+    (tmp_path / "bad.hdr").write_bytes(data)
+    with pytest.raises(ValueError, match="bad.hdr") as err:
+        read_equirect(tmp_path / "bad.hdr")
+    assert fault in str(err.value)

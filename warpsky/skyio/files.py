@@ -3,8 +3,8 @@
 Cubemap data is stored as EXR in linear light (:mod:`warpsky.skyio.exr`) in one of three layouts
 (:mod:`warpsky.skyio.cubemap`): ``"cross"`` (4L x 3L), ``"strip"`` (6L x L), or ``"faces"``, six
 L x L files named from a base path ``dir/sky.exr`` as ``dir/sky_px.exr``, ``sky_nx``, ``sky_py``,
-``sky_ny``, ``sky_pz``, ``sky_nz`` (+X, -X, +Y, -Y, +Z, -Z). 8-bit sRGB PNGs are read too (decoded
-to linear) so that a preview or a hand-painted sky can be loaded; they are written only as
+``sky_ny``, ``sky_pz``, ``sky_nz`` (+X, -X, +Y, -Y, +Z, -Z). Radiance ``.hdr`` files and 8-bit
+sRGB PNGs are read too (PNGs decoded to linear) so that a preview or a hand-painted sky can be loaded; they are written only as
 tone-mapped previews. Every write goes to a temporary file first and is then renamed into place.
 """
 
@@ -26,6 +26,7 @@ from warpsky.skyio.cubemap import (
     to_layout,
 )
 from warpsky.skyio.exr import read_exr_rgb, write_exr_rgb
+from warpsky.skyio.radiance import read_hdr
 
 LAYOUTS = ("cross", "strip", "faces")
 TONEMAPS = ("clip", "reinhard")
@@ -38,7 +39,7 @@ def face_paths(path: str | os.PathLike) -> list[str]:
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Linear-light float32 ``[H, W, 3]`` from an ``.exr`` or an 8-bit sRGB ``.png``.
+    """Linear-light float32 ``[H, W, 3]`` from an ``.exr``, a Radiance ``.hdr`` or an 8-bit sRGB ``.png``.
 
     ValueError naming the file for other formats, unreadable files and NaN/Inf/negative values.
     """
@@ -46,13 +47,15 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     ext = os.path.splitext(path)[1].lower()
     if ext == ".exr":
         image = read_exr_rgb(path)
+    elif ext == ".hdr":
+        image = read_hdr(path)
     elif ext == ".png":
         with Image.open(path) as im:
             if im.mode not in ("RGB", "RGBA"):
                 raise ValueError(f"{path}: expected an 8-bit RGB or RGBA PNG, got mode {im.mode}")
             image = srgb_to_linear(np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0)
     else:
-        raise ValueError(f"{path}: unsupported sky image format {ext!r} (use .exr, or .png for sRGB)")
+        raise ValueError(f"{path}: unsupported sky image format {ext!r} (use .exr or .hdr, or .png for sRGB)")
     check_texels(image, path)
     return image
 
@@ -106,7 +109,7 @@ def write_cubemap(path: str | os.PathLike, cube: np.ndarray, layout: str = "cros
 
 
 def read_equirect(path: str | os.PathLike) -> np.ndarray:
-    """Read an equirectangular panorama (.exr, or sRGB .png) as float32 ``[H, 2H, 3]``, linear light."""
+    """Read an equirectangular panorama (.exr, Radiance .hdr, or sRGB .png) as float32 ``[H, 2H, 3]``, linear light."""
     path = os.fspath(path)
     image = read_image(path)
     if image.shape[1] != 2 * image.shape[0]:
