@@ -336,3 +336,25 @@ def test_bad_radiance_hdr(tmp_path, data, fault):
     with pytest.raises(ValueError, match="bad.hdr") as err:
         read_equirect(tmp_path / "bad.hdr")
     assert fault in str(err.value)
+
+
+def test_missing_and_unreadable_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nowhere.exr"):
+        read_cubemap(tmp_path / "nowhere.exr")
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match="junk.png.*not a readable PNG"):
+        read_cubemap(tmp_path / "junk.png")
+    Image.new("L", (8, 6)).save(tmp_path / "grey.png")
+    with pytest.raises(ValueError, match="grey.png.*mode L"):
+        read_cubemap(tmp_path / "grey.png")
+    with pytest.raises(ValueError, match="sky.jpg.*unsupported sky image format"):
+        read_cubemap(tmp_path / "sky.jpg")
+    with pytest.raises(ValueError, match="sky.png.*written as .exr"):
+        write_cubemap(tmp_path / "sky.png", random_cube())
+
+
+def test_equirect_rejects_nan_panorama():
+    pano = np.zeros((8, 16, 3), np.float32)
+    pano[2, 3, 0] = np.nan
+    with pytest.raises(ValueError, match="panorama: 1 texel values are NaN"):
+        equirect_to_cubemap(pano, 4)

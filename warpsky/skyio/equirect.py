@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from warpsky.skyio.cubemap import texel_directions
+from warpsky.skyio.cubemap import check_texels, texel_directions
 
 DEFAULT_UP = (0.0, -1.0, 0.0)
 DEFAULT_FORWARD = (0.0, 0.0, 1.0)
@@ -87,6 +87,7 @@ def equirect_to_cubemap(pano: np.ndarray, size: int, up=DEFAULT_UP, forward=DEFA
     pano = np.asarray(pano)
     if pano.ndim != 3 or pano.shape[2] != 3 or pano.shape[0] == 0 or pano.shape[1] == 0:
         raise ValueError(f"a panorama must have shape [H, W, 3], got {list(pano.shape)}")
+    check_texels(pano, "panorama")
     if size < 1:
         raise ValueError(f"cubemap size must be positive, got {size}")
     u, v = directions_to_equirect_uv(texel_directions(size), panorama_basis(up, forward))

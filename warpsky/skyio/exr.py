@@ -26,6 +26,8 @@ def read_exr_rgb(path: str | os.PathLike) -> np.ndarray:
     channels of different sizes (subsampled channels).
     """
     path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such EXR file")
     try:
         with OpenEXR.File(path, separate_channels=True) as f:
             channels = {name: ch.pixels for name, ch in f.channels().items()}

@@ -50,10 +50,15 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     elif ext == ".hdr":
         image = read_hdr(path)
     elif ext == ".png":
-        with Image.open(path) as im:
-            if im.mode not in ("RGB", "RGBA"):
-                raise ValueError(f"{path}: expected an 8-bit RGB or RGBA PNG, got mode {im.mode}")
-            image = srgb_to_linear(np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0)
+        try:
+            with Image.open(path) as im:
+                if im.mode not in ("RGB", "RGBA"):
+                    raise ValueError(f"{path}: expected an 8-bit RGB or RGBA PNG, got mode {im.mode}")
+                image = srgb_to_linear(np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0)
+        except FileNotFoundError:
+            raise
+        except OSError as e:
+            raise ValueError(f"{path}: not a readable PNG ({e})") from e
     else:
         raise ValueError(f"{path}: unsupported sky image format {ext!r} (use .exr or .hdr, or .png for sRGB)")
     check_texels(image, path)
