@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 import warpsky
 import warpsky.kernels
 from warpsky import cli
@@ -13,6 +15,13 @@ def test_imports_come_from_this_checkout():
     assert Path(warpsky.__file__).resolve().parent == ROOT / "warpsky"
     assert Path(warpsky.kernels.__file__).resolve().parent == ROOT / "kernels"
     assert callable(warpsky.rasterize)
+
+
+def test_pyproject_lists_every_package():
+    tomllib = pytest.importorskip("tomllib", reason="tomllib is in the standard library from Python 3.11")
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "warpsky").rglob("__init__.py")}
+    assert found | {"warpsky.kernels"} == listed
 
 
 def test_kernels_have_no_torch():

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 from PIL import Image
+
+from .atomic import atomic_target
 
 
 def to_uint8(img: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -22,9 +23,8 @@ def save_png(path: str | os.PathLike, img: torch.Tensor | np.ndarray) -> Path:
     a half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    Image.fromarray(to_uint8(img)).save(tmp, format="PNG")
-    os.replace(tmp, path)
+    with atomic_target(path) as tmp:
+        Image.fromarray(to_uint8(img)).save(tmp, format="PNG")
     return path
 
 

@@ -1,0 +1,166 @@
+"""Benchmark of warpsky.rasterize: forward and forward+backward times (median after warm-up),
+beside the brute-force torch reference where it fits, appended to docs/benchmarks.md.
+
+    python tools/bench_raster.py                      # the CPU sizes
+    python tools/bench_raster.py --device cuda:0 --sizes 1920x1080x1000000
+
+Each row renders the same random scene (Gaussians in the camera's frustum at depths 2-8, with
+sizes that keep the image about equally covered whatever N) and backpropagates a fixed random
+cotangent through rgb and alpha.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+import warpsky
+from warpsky import reference
+
+ROOT = Path(__file__).resolve().parents[1]
+CPU_SIZES = ["128x96x2000", "256x256x20000", "1024x768x200000"]
+REFERENCE_MAX_WORK = 5e7  # pixels x Gaussians beyond which the reference is skipped
+
+
+def bench_scene(n: int, width: int, height: int, device: torch.device, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    f = 0.8 * max(width, height)
+    K = torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+    z = 2.0 + 6.0 * torch.rand(n, generator=g)
+    x = (torch.rand(n, generator=g) - 0.5) * width / f * z
+    y = (torch.rand(n, generator=g) - 0.5) * height / f * z
+    means = torch.stack([x, y, z], -1)
+    volume = (width / f) * (height / f) * (8**3 - 2**3) / 3
+    scales = 0.5 * (volume / n) ** (1 / 3) * torch.exp(0.5 * torch.randn(n, 3, generator=g))
+    quats = torch.randn(n, 4, generator=g)
+    opacities = 0.1 + 0.9 * torch.rand(n, generator=g)
+    colors = torch.rand(n, 3, generator=g)
+    params = [t.to(device) for t in (means, quats, scales, opacities, colors)]
+    return params, torch.eye(4, device=device), K.to(device)
+
+
+class Timer:
+    """Wall-clock on the CPU, CUDA events on a GPU; returns milliseconds."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+
+    def __call__(self, fn) -> float:
+        if self.device.type == "cuda":
+            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            start.record()
+            fn()
+            end.record()
+            torch.cuda.synchronize(self.device)
+            return start.elapsed_time(end)
+        t0 = time.perf_counter()
+        fn()
+        return 1e3 * (time.perf_counter() - t0)
+
+
+def time_renderer(render, params, cot, device, warmup: int, repeats: int) -> tuple[float, float, float]:
+    """(forward ms, forward+backward ms, peak device memory MB of forward+backward)."""
+    timer = Timer(device)
+    leaves = [p.detach().clone().requires_grad_() for p in params]
+
+    def forward():
+        with torch.no_grad():
+            render(*leaves)
+
+    def forward_backward():
+        rgb, alpha = render(*leaves)
+        torch.autograd.backward([rgb, alpha], cot)
+        for p in leaves:
+            p.grad = None
+
+    for _ in range(warmup):
+        forward_backward()
+    fwd = statistics.median(timer(forward) for _ in range(repeats))
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    both = statistics.median(timer(forward_backward) for _ in range(repeats))
+    peak = torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else float("nan")
+    return fwd, both, peak
+
+
+def run(sizes: list[str], device: torch.device, warmup: int, repeats: int) -> list[dict]:
+    rows = []
+    for spec in sizes:
+        width, height, n = (int(v) for v in spec.split("x"))
+        params, viewmat, K = bench_scene(n, width, height, device)
+        g = torch.Generator().manual_seed(1)
+        cot = [torch.randn(height, width, 3, generator=g).to(device), torch.randn(height, width, 1, generator=g).to(device)]
+
+        def warp_render(*p):
+            rgb, alpha, _ = warpsky.rasterize(*p, viewmat, K, width, height, validate=False)
+            return rgb, alpha
+
+        fwd, both, peak = time_renderer(warp_render, params, cot, device, warmup, repeats)
+        _, _, meta = warpsky.rasterize(*params, viewmat, K, width, height)
+        row = dict(size=f"{width}x{height}", n=n, device=str(device), fwd=fwd, both=both, peak=peak,
+                   isect=meta["num_intersections"], ref_fwd=None, ref_both=None)
+        if width * height * n <= REFERENCE_MAX_WORK:
+            ref_params = [p.detach().cpu().double() for p in params]
+            vm64, k64 = viewmat.cpu().double(), K.cpu().double()
+            ref_cot = [c.cpu().double() for c in cot]
+
+            def ref_render(*p):
+                rgb, alpha, _ = reference.rasterize(*p, vm64, k64, width, height)
+                return rgb, alpha
+
+            row["ref_fwd"], row["ref_both"], _ = time_renderer(ref_render, ref_params, ref_cot, torch.device("cpu"),
+                                                               1, max(3, repeats // 4))
+        rows.append(row)
+        print(format_row(row), flush=True)
+    return rows
+
+
+HEADER = ("| image | Gaussians | intersections | device | forward ms | fwd+bwd ms | peak MB | "
+          "reference fwd+bwd ms (float64, CPU) | speed-up fwd+bwd |\n|---|---|---|---|---|---|---|---|---|")
+
+
+def format_row(r: dict) -> str:
+    ref = f"{r['ref_both']:.0f}" if r["ref_both"] is not None else "-"
+    speed = f"{r['ref_both'] / r['both']:.0f}x" if r["ref_both"] is not None else "-"
+    peak = "-" if math.isnan(r["peak"]) else f"{r['peak']:.0f}"
+    return (f"| {r['size']} | {r['n']:,} | {r['isect']:,} | {r['device']} | {r['fwd']:.2f} | {r['both']:.2f} | "
+            f"{peak} | {ref} | {speed} |")
+
+
+def machine_line(device: torch.device) -> str:
+    import warp as wp
+
+    card = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU ({platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads; Warp CPU kernels are single-threaded)"
+    return (f"{datetime.date.today().isoformat()}, {platform.node() or 'unknown host'}, {card}; "
+            f"warp {wp.__version__}, torch {torch.__version__}, Python {platform.python_version()}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--sizes", nargs="+", default=CPU_SIZES, help="WxHxN entries")
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md", help="Markdown file to append to")
+    ap.add_argument("--no-append", action="store_true", help="print only")
+    args = ap.parse_args()
+    device = torch.device(args.device)
+    line = machine_line(device)
+    print(line)
+    print(HEADER)
+    rows = run(args.sizes, device, args.warmup, args.repeats)
+    if not args.no_append:
+        with open(args.output, "a") as f:
+            f.write(f"\n### rasterize, {line}\n\n{HEADER}\n" + "\n".join(format_row(r) for r in rows) + "\n")
+        print(f"appended to {args.output}")
+
+
+if __name__ == "__main__":
+    main()
