@@ -12,14 +12,6 @@ from warpsky.ops.cubemap import (
     face_of,
 )
 
-DEVICES = ["cpu"] + (["cuda:0"] if torch.cuda.is_available() else [])
-
-
-@pytest.fixture(params=DEVICES)
-def device(request) -> torch.device:
-    return torch.device(request.param)
-
-
 def smooth(d: torch.Tensor) -> torch.Tensor:
     """A smooth 2-channel function of direction [P, 3] -> [P, 2]."""
     d = torch.nn.functional.normalize(d, dim=-1)

@@ -22,7 +22,6 @@ face, row i and column j map to the OpenGL cube-map coordinates ``s = (j + 0.5) 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
 import torch
@@ -30,7 +29,7 @@ import warp as wp
 
 from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
 
-wp.config.quiet = True
+from .interop import on_stream, to_warp
 
 FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
@@ -177,16 +176,6 @@ def _check(directions: torch.Tensor, cubemap: torch.Tensor, dtype: torch.dtype |
         raise ValueError("directions contain a zero vector")
 
 
-@contextlib.contextmanager
-def _torch_stream(device: torch.device):
-    """Launch Warp work on torch's current stream of a CUDA device (nothing to do on the CPU)."""
-    if device.type == "cuda":
-        with wp.ScopedStream(wp.stream_from_torch(device)):
-            yield
-    else:
-        yield
-
-
 class _CubemapLookup(torch.autograd.Function):
     @staticmethod
     def forward(ctx, directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
@@ -195,7 +184,7 @@ class _CubemapLookup(torch.autograd.Function):
         out = torch.empty(directions.shape[0], cubemap.shape[1], dtype=torch.float32, device=cubemap.device)
         if out.numel():
             wd, wc, wo = _warp_arrays(directions, cubemap, out)
-            with _torch_stream(out.device):
+            with on_stream(out.device):
                 launch_cubemap_lookup(wd, wc, wo)
         ctx.save_for_backward(directions, cubemap, out)
         return out
@@ -210,19 +199,14 @@ class _CubemapLookup(torch.autograd.Function):
             grad_out = grad_out.contiguous()
             wd, wc, wo = _warp_arrays(directions, cubemap, out)
             gd, gc, go = _warp_arrays(grad_dirs, grad_cube, grad_out)
-            with _torch_stream(out.device):
+            with on_stream(out.device):
                 launch_cubemap_lookup_adjoint(wd, wc, wo, gd, gc, go)
         return grad_dirs, grad_cube
 
 
 def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Tensor):
     """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float, out 2-d float."""
-    wp.init()  # idempotent; from_torch needs the runtime
-    return (
-        wp.from_torch(directions, dtype=wp.vec3, requires_grad=False),
-        wp.from_torch(cubemap, dtype=wp.float32, requires_grad=False),
-        wp.from_torch(out, dtype=wp.float32, requires_grad=False),
-    )
+    return to_warp(directions, wp.vec3), to_warp(cubemap, wp.float32), to_warp(out, wp.float32)
 
 
 def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
