@@ -101,6 +101,12 @@ def blend_forward(
     out_last[p] = wp.int32(last)
 
 
+#: Per-Gaussian gradients of the blend, packed so that one block reduction and one atomic add
+#: per (tile, Gaussian) carry them all: [0:2] means2d, [2:5] conic, [5:8] colour, [8] opacity,
+#: [9] depth, [10:12] |means2d| summed per pixel (absgrad).
+GradVec = wp.types.vector(length=12, dtype=float)
+
+
 @wp.kernel
 def blend_backward(
     ranges: wp.array2d(dtype=wp.int32),
@@ -114,74 +120,90 @@ def blend_backward(
     height: int,
     tile_size: int,
     tiles_x: int,
+    block: int,
     out_t: wp.array(dtype=float),
     out_last: wp.array(dtype=wp.int32),
     v_rgb: wp.array(dtype=wp.vec3),
     v_alpha: wp.array(dtype=float),
     v_depth: wp.array(dtype=float),
-    v_means2d: wp.array(dtype=wp.vec2),
-    v_means2d_abs: wp.array(dtype=wp.vec2),
-    v_conics: wp.array(dtype=wp.vec3),
-    v_colors: wp.array(dtype=wp.vec3),
-    v_opacities: wp.array(dtype=float),
-    v_depths: wp.array(dtype=float),
+    grads: wp.array(dtype=GradVec),
 ):
-    """Accumulate (atomically) the gradients of one pixel's premultiplied rgb, alpha = 1 - T and
-    depth into the per-Gaussian gradients. ``v_means2d_abs`` sums |per-pixel v_means2d|."""
-    pix = pixel_of(wp.tid(), tile_size, tiles_x)
+    """Gradients of one pixel's premultiplied rgb, alpha = 1 - T and depth, summed over the
+    pixels of a block before one atomic add per Gaussian into ``grads`` [N] (see GradVec).
+
+    Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)`` where
+    ``block`` is ``tile_size^2`` (one block per image tile: the reduction spares the atomics on
+    Gaussians that many pixels share) or 1 (one pixel per block, no reduction: the CPU's choice).
+    All threads of a block walk the tile's list together from the block's deepest last index,
+    so every thread reaches each cooperative reduction.
+    """
+    blk, lane = wp.tid()
+    pix = pixel_of(blk * block + lane, tile_size, tiles_x)
     x = pix[0]
     y = pix[1]
-    if x >= width or y >= height:
-        return
-    p = y * width + x
-    last = int(out_last[p])
-    if last < 0:
-        return
+    inside = x < width and y < height
+    last = int(-1)
+    t_final = float(1.0)
+    g_rgb = wp.vec3(0.0, 0.0, 0.0)
+    g_depth = float(0.0)
+    g_alpha = float(0.0)
+    if inside:
+        p = y * width + x
+        last = int(out_last[p])
+        t_final = out_t[p]
+        g_rgb = v_rgb[p]
+        g_depth = v_depth[p]
+        g_alpha = v_alpha[p]
+    block_last = wp.tile_max(wp.tile(last))[0]
+    start = ranges[pix[2], 0]
     px = float(x) + 0.5
     py = float(y) + 0.5
-    start = ranges[pix[2], 0]
 
-    t_final = out_t[p]
-    g_rgb = v_rgb[p]
-    g_depth = v_depth[p]
-    g_alpha = v_alpha[p]
     t = t_final
     behind_rgb = wp.vec3(0.0, 0.0, 0.0)  # sum over later Gaussians j of w_j c_j
     behind_depth = float(0.0)
-    for step in range(last - start + 1):
-        k = last - step
+    for step in range(block_last - start + 1):
+        k = block_last - step
         g = gauss_ids[k]
-        s = gaussian_sigma(means2d[g], conics[g], px, py)
-        if s[0] < 0.0:
-            continue
-        gauss = wp.exp(-s[0])
-        raw = opacities[g] * gauss
-        alpha = wp.min(ALPHA_MAX, raw)
-        if alpha < ALPHA_MIN:
-            continue
-        one_minus = 1.0 - alpha
-        t = t / one_minus  # transmittance in front of Gaussian g
-        w = alpha * t
-        c = colors[g]
-        z = depths[g]
-
-        wp.atomic_add(v_colors, g, w * g_rgb)
-        wp.atomic_add(v_depths, g, w * g_depth)
-        v_a = (
-            wp.dot(g_rgb, t * c - behind_rgb / one_minus)
-            + g_depth * (t * z - behind_depth / one_minus)
-            + g_alpha * t_final / one_minus
-        )
-        behind_rgb = behind_rgb + w * c
-        behind_depth = behind_depth + w * z
-
-        if raw <= ALPHA_MAX:
-            wp.atomic_add(v_opacities, g, gauss * v_a)
-            v_sigma = -alpha * v_a
-            dx = s[1]
-            dy = s[2]
-            cn = conics[g]
-            wp.atomic_add(v_conics, g, v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy))
-            v_m = v_sigma * wp.vec2(cn[0] * dx + cn[1] * dy, cn[1] * dx + cn[2] * dy)
-            wp.atomic_add(v_means2d, g, v_m)
-            wp.atomic_add(v_means2d_abs, g, wp.vec2(wp.abs(v_m[0]), wp.abs(v_m[1])))
+        d = GradVec()
+        if k <= last:
+            s = gaussian_sigma(means2d[g], conics[g], px, py)
+            gauss = wp.exp(-s[0])
+            raw = opacities[g] * gauss
+            alpha = wp.min(ALPHA_MAX, raw)
+            if s[0] >= 0.0 and alpha >= ALPHA_MIN:
+                one_minus = 1.0 - alpha
+                t = t / one_minus  # transmittance in front of Gaussian g
+                w = alpha * t
+                c = colors[g]
+                z = depths[g]
+                v_a = (
+                    wp.dot(g_rgb, t * c - behind_rgb / one_minus)
+                    + g_depth * (t * z - behind_depth / one_minus)
+                    + g_alpha * t_final / one_minus
+                )
+                behind_rgb = behind_rgb + w * c
+                behind_depth = behind_depth + w * z
+                v_c = w * g_rgb
+                d[5] = v_c[0]
+                d[6] = v_c[1]
+                d[7] = v_c[2]
+                d[9] = w * g_depth
+                if raw <= ALPHA_MAX:
+                    v_sigma = -alpha * v_a
+                    dx = s[1]
+                    dy = s[2]
+                    cn = conics[g]
+                    v_mx = v_sigma * (cn[0] * dx + cn[1] * dy)
+                    v_my = v_sigma * (cn[1] * dx + cn[2] * dy)
+                    d[0] = v_mx
+                    d[1] = v_my
+                    d[2] = v_sigma * 0.5 * dx * dx
+                    d[3] = v_sigma * dx * dy
+                    d[4] = v_sigma * 0.5 * dy * dy
+                    d[8] = gauss * v_a
+                    d[10] = wp.abs(v_mx)
+                    d[11] = wp.abs(v_my)
+        total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
+        if lane == 0:
+            wp.atomic_add(grads, g, total)

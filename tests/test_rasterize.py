@@ -49,3 +49,24 @@ def test_meta_outputs(device):
     assert bool((absgrad >= grad2d.abs() - 1e-6).all()), "|sum| <= sum |.|"
     assert float(grad2d[~visible].abs().sum()) == 0.0
     assert float(absgrad[visible].sum()) > 0.0
+
+
+@pytest.fixture
+def cpu_blocks():
+    """Run Warp CPU kernels with real blocks, so that the backward's block reduction (the CUDA
+    path) is exercised on the CPU too."""
+    import warp as wp
+
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    yield
+    wp.config.enable_cpu_blocks = old
+
+
+@pytest.mark.parametrize("tile_size,n,spread", [(16, 40, 0.7), (8, 400, 0.3), (4, 60, 0.7)])
+def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spread):
+    scene = random_scene(n=n, width=37, height=29, seed=n, spread=spread, background="color", device=device)
+    scene.kwargs["tile_size"] = tile_size
+    out_w, out_r, g_w, g_r, _ = render_both(scene)
+    assert_forward_close(out_w, out_r)
+    assert_grads_close(g_w, g_r)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from warpsky.kernels.blend import blend_backward, blend_forward
+from warpsky.kernels.blend import GradVec, blend_backward, blend_forward
 
 from .binning import TileBins
 from .interop import on_stream, to_warp, warp_device
@@ -43,29 +43,31 @@ class _BlendTiles(torch.autograd.Function):
         width, height = ctx.size
         dev = means2d.device
         n_pix = width * height
-        grads = {name: torch.zeros_like(t) for name, t in
-                 (("means2d", means2d), ("conics", conics), ("colors", colors), ("opacities", opacities), ("depths", depths))}
-        means2d_abs = torch.zeros_like(means2d)
+        packed = torch.zeros(means2d.shape[0], 12, device=dev)  # layout: kernels.blend.GradVec
         if bins.num_intersections:
             per_tile = bins.tile_size * bins.tile_size
+            block = _reduction_block(dev, per_tile)
             cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev), _cotangent(v_depth, n_pix, None, dev)]
             with on_stream(dev):
-                wp.launch(
-                    blend_backward, dim=bins.tiles_x * bins.tiles_y * per_tile,
+                wp.launch_tiled(
+                    blend_backward, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
                     inputs=[
                         to_warp(bins.ranges), to_warp(bins.gauss_ids), to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3),
                         to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths), width, height, bins.tile_size,
-                        bins.tiles_x, to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]),
+                        bins.tiles_x, block, to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]),
+                        to_warp(cot[2]), to_warp(packed, GradVec),
                     ],
-                    outputs=[
-                        to_warp(grads["means2d"], wp.vec2), to_warp(means2d_abs, wp.vec2), to_warp(grads["conics"], wp.vec3),
-                        to_warp(grads["colors"], wp.vec3), to_warp(grads["opacities"]), to_warp(grads["depths"]),
-                    ],
-                    device=warp_device(dev), block_dim=_block_dim(dev, per_tile),
+                    device=warp_device(dev), block_dim=block,
                 )
         if ctx.grad_sink is not None:
-            ctx.grad_sink["means2d_absgrad"] = means2d_abs
-        return grads["means2d"], grads["conics"], grads["colors"], grads["opacities"], grads["depths"], None, None, None, None
+            ctx.grad_sink["means2d_absgrad"] = packed[:, 10:12]
+        return packed[:, 0:2], packed[:, 2:5], packed[:, 5:8], packed[:, 8], packed[:, 9], None, None, None, None
+
+
+def _reduction_block(dev: torch.device, per_tile: int) -> int:
+    """Threads per block of the backward: a whole tile on CUDA (and on the CPU when Warp runs
+    CPU blocks, ``wp.config.enable_cpu_blocks``, which the tests use to check that path), else 1."""
+    return per_tile if dev.type == "cuda" or wp.config.enable_cpu_blocks else 1
 
 
 def _block_dim(dev: torch.device, per_tile: int) -> int | None:
