@@ -8,7 +8,9 @@ import warp as wp
 wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
-DEVICES = ["cpu"] + (["cuda:0"] if torch.cuda.is_available() and wp.get_cuda_device_count() > 0 else [])
+# "cpu" needs Warp's CPU compiler, which the CUDA-only build on the GPU machine leaves out.
+DEVICES = (["cpu"] if wp.is_cpu_available() else []) + (
+    ["cuda:0"] if torch.cuda.is_available() and wp.get_cuda_device_count() > 0 else [])
 
 
 @pytest.fixture(params=DEVICES)

@@ -70,3 +70,12 @@ def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spr
     out_w, out_r, g_w, g_r, _ = render_both(scene)
     assert_forward_close(out_w, out_r)
     assert_grads_close(g_w, g_r)
+
+
+def test_cuda_blocks_never_straddle_tiles():
+    from warpsky.ops.blend import MAX_BLOCK, _cuda_block
+
+    for ts in range(1, 33):
+        b = _cuda_block(ts * ts)
+        assert (ts * ts) % b == 0 and b <= MAX_BLOCK
+    assert (_cuda_block(256), _cuda_block(1024), _cuda_block(24 * 24), _cuda_block(17 * 17)) == (256, 256, 192, 17)
