@@ -1,0 +1,157 @@
+"""``DefaultStrategy``: 3DGS adaptive density control (clone, split, prune, opacity reset),
+kept out of the training loop as a gsplat-style Strategy.
+
+The trainer calls, per step and per rendered camera::
+
+    rgb, alpha, meta = warpsky.rasterize(..., absgrad=strategy.absgrad)
+    info = dict(meta, width=W, height=H)
+    strategy.step_pre_backward(params, optimizers, state, step, info)
+    loss.backward()
+    strategy.step_post_backward(params, optimizers, state, step, info)
+    for opt in optimizers.values(): opt.step(); opt.zero_grad()
+
+``params``/``optimizers`` follow :mod:`warpsky.strategy.ops` (log-scales, opacity logits, one
+Adam per parameter). ``state`` is a plain dict made by :meth:`DefaultStrategy.initialize_state`;
+``torch.save(state)`` / ``torch.load`` restores it exactly. Besides the strategy's own entries, the
+caller may register further per-Gaussian tensors in it (leading size N, e.g. how often each
+Gaussian was seen in sky pixels): every refine keeps them row-consistent (copied for clones and
+split children, dropped on removal) so that ``prune_hook`` can read them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from .ops import Optimizers, Params, duplicate, num_gaussians, remove, reset_opacity, split
+
+PruneHook = Callable[[Params, dict, int], torch.Tensor]
+
+
+@dataclass
+class DefaultStrategy:
+    """3DGS densification with gsplat's defaults; lengths are in units of ``scene_scale``.
+
+    Attributes:
+        scene_scale: scene extent [world units]; 3DGS uses 1.1 x the largest distance of a camera
+            centre from the mean camera centre. Scales the two 3D size thresholds below.
+        grow_grad2d: a Gaussian grows when its mean screen-space gradient norm, averaged over the
+            steps it was visible, exceeds this. Units: loss per NDC unit, i.e. the pixel gradient
+            d loss / d means2d times (width/2, height/2) per axis, because NDC spans 2 over the
+            image (gsplat's normalisation; 3DGS's threshold 0.0002 has this meaning). With
+            ``absgrad`` the per-pixel gradients are summed in absolute value first, which gives
+            larger values: gsplat suggests 0.0008 then.
+        grow_scale3d: a growing Gaussian whose largest linear scale is <= this x scene_scale is
+            cloned (under-reconstruction), a larger one is split in two (over-reconstruction).
+            3DGS's ``percent_dense``.
+        prune_opa: Gaussians with opacity below this are removed at each refine.
+        prune_scale3d: after the first opacity reset, Gaussians whose largest linear scale
+            exceeds this x scene_scale are removed too.
+        refine_start, refine_stop, refine_every: statistics accumulate on steps < refine_stop;
+            a refine runs on steps s with refine_start < s < refine_stop and s % refine_every == 0.
+        reset_every: on steps s > 0, s < refine_stop, s % reset_every == 0 every opacity is
+            clamped to at most ``reset_value`` (3DGS: 0.01, twice prune_opa).
+        cap_max: hard cap on the number of Gaussians. A refine never grows past it: when the
+            candidates would, only the ones with the highest mean gradient grow (each clone or
+            split adds one Gaussian). It never prunes to meet the cap; a larger start stays.
+        absgrad: accumulate ``info["means2d_absgrad"]`` (rasterize(..., absgrad=True)) instead of
+            ``info["means2d"].grad``.
+        prune_hook: optional ``f(params, state, step) -> bool [N]``, called at each refine after
+            growth (N is then the grown count); True rows are removed along with the low-opacity
+            and too-large ones. For the sky loss to remove Gaussians that sit in the sky.
+    """
+
+    scene_scale: float = 1.0
+    grow_grad2d: float = 0.0002
+    grow_scale3d: float = 0.01
+    prune_opa: float = 0.005
+    prune_scale3d: float = 0.1
+    refine_start: int = 500
+    refine_stop: int = 15_000
+    refine_every: int = 100
+    reset_every: int = 3000
+    reset_value: float = 0.01
+    cap_max: int = 1_000_000
+    absgrad: bool = False
+    prune_hook: PruneHook | None = None
+
+    def initialize_state(self, params: Params) -> dict:
+        """A fresh state for the N Gaussians of ``params``: ``grad2d`` [N] float32 (sum over
+        visible steps of the NDC gradient norm), ``count`` [N] float32 (visible steps) and
+        ``step`` (the last step seen by step_post_backward, -1 before the first)."""
+        for key in ("means", "quats", "scales", "opacities"):
+            if key not in params:
+                raise KeyError(f"DefaultStrategy needs params[{key!r}]")
+        n, device = num_gaussians(params), params["means"].device
+        return {"grad2d": torch.zeros(n, device=device), "count": torch.zeros(n, device=device), "step": -1}
+
+    def step_pre_backward(self, params: Params, optimizers: Optimizers, state: dict, step: int,
+                          info: dict) -> None:
+        """Keep the screen-space gradient of ``info["means2d"]`` [N,2] after backward."""
+        info["means2d"].retain_grad()
+
+    def step_post_backward(self, params: Params, optimizers: Optimizers, state: dict, step: int,
+                           info: dict, generator: torch.Generator | None = None) -> dict[str, int]:
+        """Accumulate the gradient statistics of this step; refine and reset when due.
+
+        ``info`` is rasterize's ``meta`` plus ``width`` and ``height`` [px]: ``means2d`` [N,2]
+        (after backward), ``radii`` [N] (0 = not visible), ``means2d_absgrad`` [N,2] in absgrad
+        mode. ``generator`` seeds the split samples. Returns the numbers of Gaussians
+        ``duplicated``, ``split`` and ``pruned`` by this step (zeros when no refine ran).
+        """
+        state["step"] = step
+        counts = {"duplicated": 0, "split": 0, "pruned": 0}
+        if step >= self.refine_stop:
+            return counts
+        self._accumulate(state, info)
+        if step > self.refine_start and step % self.refine_every == 0:
+            counts = self._refine(params, optimizers, state, step, generator)
+        if step > 0 and step % self.reset_every == 0:
+            reset_opacity(params, optimizers, self.reset_value)
+        return counts
+
+    def _accumulate(self, state: dict, info: dict) -> None:
+        grad = info["means2d_absgrad"] if self.absgrad else info["means2d"].grad
+        if grad is None:
+            raise RuntimeError("no screen-space gradient: call step_pre_backward before backward()")
+        scale = grad.new_tensor([info["width"] / 2.0, info["height"] / 2.0])
+        visible = info["radii"] > 0
+        state["grad2d"] += torch.where(visible, (grad.detach() * scale).norm(dim=-1), 0.0)
+        state["count"] += visible.to(state["count"].dtype)
+
+    def _refine(self, params: Params, optimizers: Optimizers, state: dict, step: int,
+                generator: torch.Generator | None) -> dict[str, int]:
+        n = num_gaussians(params)
+        mean_grad = state["grad2d"] / state["count"].clamp_min(1.0)
+        high = mean_grad > self.grow_grad2d
+        small = params["scales"].detach().exp().amax(dim=-1) <= self.grow_scale3d * self.scene_scale
+        clone, spread = self._within_cap(high & small, high & ~small, mean_grad, n)
+        n_clone, n_split = int(clone.sum()), int(spread.sum())
+        duplicate(params, optimizers, clone, state)
+        split(params, optimizers, torch.cat([spread, spread.new_zeros(n_clone)]), 2, state, generator)
+
+        prune = torch.sigmoid(params["opacities"].detach()) < self.prune_opa
+        if step > self.reset_every:
+            prune |= params["scales"].detach().exp().amax(dim=-1) > self.prune_scale3d * self.scene_scale
+        if self.prune_hook is not None:
+            prune |= self.prune_hook(params, state, step)
+        n_prune = int(prune.sum())
+        remove(params, optimizers, prune, state)
+        state["grad2d"].zero_()
+        state["count"].zero_()
+        return {"duplicated": n_clone, "split": n_split, "pruned": n_prune}
+
+    def _within_cap(self, clone: torch.Tensor, spread: torch.Tensor, mean_grad: torch.Tensor,
+                    n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The clone and split masks [N] limited to the ``cap_max - n`` candidates of highest
+        mean gradient (each adds one Gaussian)."""
+        grow = clone | spread
+        budget = max(self.cap_max - n, 0)
+        if int(grow.sum()) <= budget:
+            return clone, spread
+        ranked = torch.where(grow, mean_grad, -torch.inf).argsort(descending=True, stable=True)
+        keep = torch.zeros_like(grow)
+        keep[ranked[:budget]] = True
+        return clone & keep, spread & keep
