@@ -3,8 +3,8 @@ kept out of the training loop as a gsplat-style Strategy.
 
 The trainer calls, per step and per rendered camera::
 
-    rgb, alpha, meta = warpsky.rasterize(..., absgrad=strategy.absgrad)
-    info = dict(meta, width=W, height=H)
+    rgb, alpha, info = warpsky.rasterize(..., absgrad=strategy.absgrad)
+    info.update(width=W, height=H)      # meta itself, not a copy: backward writes means2d_absgrad into it
     strategy.step_pre_backward(params, optimizers, state, step, info)
     loss.backward()
     strategy.step_post_backward(params, optimizers, state, step, info)
@@ -96,7 +96,8 @@ class DefaultStrategy:
                            info: dict, generator: torch.Generator | None = None) -> dict[str, int]:
         """Accumulate the gradient statistics of this step; refine and reset when due.
 
-        ``info`` is rasterize's ``meta`` plus ``width`` and ``height`` [px]: ``means2d`` [N,2]
+        ``info`` is rasterize's ``meta`` dict (the same object, updated with ``width`` and
+        ``height`` [px]): ``means2d`` [N,2]
         (after backward), ``radii`` [N] (0 = not visible), ``means2d_absgrad`` [N,2] in absgrad
         mode. ``generator`` seeds the split samples. Returns the numbers of Gaussians
         ``duplicated``, ``split`` and ``pruned`` by this step (zeros when no refine ran).
@@ -113,6 +114,9 @@ class DefaultStrategy:
         return counts
 
     def _accumulate(self, state: dict, info: dict) -> None:
+        if self.absgrad and "means2d_absgrad" not in info:
+            raise KeyError("absgrad mode needs rasterize(..., absgrad=True) and its meta dict itself as info "
+                           "(backward writes means2d_absgrad into it)")
         grad = info["means2d_absgrad"] if self.absgrad else info["means2d"].grad
         if grad is None:
             raise RuntimeError("no screen-space gradient: call step_pre_backward before backward()")
