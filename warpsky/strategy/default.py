@@ -7,8 +7,11 @@ The trainer calls, per step and per rendered camera::
     info.update(width=W, height=H)      # meta itself, not a copy: backward writes means2d_absgrad into it
     strategy.step_pre_backward(params, optimizers, state, step, info)
     loss.backward()
-    strategy.step_post_backward(params, optimizers, state, step, info)
-    for opt in optimizers.values(): opt.step(); opt.zero_grad()
+    for opt in optimizers.values(): opt.step(); opt.zero_grad(set_to_none=True)
+    strategy.step_post_backward(params, optimizers, state, step, info)   # may replace params
+
+(after the optimizer step, as gsplat does: a refine replaces the parameters, and Adam skips new
+ones that have no gradient yet, so stepping after it would lose that step's update.)
 
 ``params``/``optimizers`` follow :mod:`warpsky.strategy.ops` (log-scales, opacity logits, one
 Adam per parameter). ``state`` is a plain dict made by :meth:`DefaultStrategy.initialize_state`;
@@ -97,10 +100,11 @@ class DefaultStrategy:
         """Accumulate the gradient statistics of this step; refine and reset when due.
 
         ``info`` is rasterize's ``meta`` dict (the same object, updated with ``width`` and
-        ``height`` [px]): ``means2d`` [N,2]
-        (after backward), ``radii`` [N] (0 = not visible), ``means2d_absgrad`` [N,2] in absgrad
-        mode. ``generator`` seeds the split samples. Returns the numbers of Gaussians
-        ``duplicated``, ``split`` and ``pruned`` by this step (zeros when no refine ran).
+        ``height`` [px]): ``means2d`` [N,2] (its grad after backward), ``radii`` [N] (0 = not
+        visible), ``means2d_absgrad`` [N,2] in absgrad mode. One camera per call: a trainer
+        that averages its loss over B cameras calls this once per camera. ``generator`` seeds
+        the split samples. Returns the numbers of Gaussians ``duplicated``, ``split`` and
+        ``pruned`` by this step (zeros when no refine ran).
         """
         state["step"] = step
         counts = {"duplicated": 0, "split": 0, "pruned": 0}
