@@ -29,7 +29,8 @@ def make_params(n, seed, **scene_kwargs):
 
 
 def render(params, **kwargs):
-    return warpsky.rasterize(params["means"], params["quats"], params["scales"].exp(), torch.sigmoid(params["opacities"]),
+    return warpsky.rasterize(params["means"], params["quats"], params["scales"].exp(),
+                             torch.sigmoid(params["opacities"]),
                              params["colors"], TARGET_SCENE.viewmat, TARGET_SCENE.K, W, H, validate=False, **kwargs)
 
 
@@ -69,7 +70,8 @@ def test_refine_counts_match_hand_computation():
         g, seen = ndc_grad_norm(info, info["means2d"].grad)
         grad_sum, count = grad_sum + g, count + seen
         before = {k: p.detach().clone() for k, p in params.items()}
-        counts = strategy.step_post_backward(params, opts, state, step, info, generator=torch.Generator().manual_seed(0))
+        counts = strategy.step_post_backward(params, opts, state, step, info,
+                                             generator=torch.Generator().manual_seed(0))
         if step < 3:
             assert counts == {"duplicated": 0, "split": 0, "pruned": 0}
             torch.testing.assert_close(state["grad2d"], grad_sum)
@@ -85,12 +87,14 @@ def test_refine_counts_match_hand_computation():
     copies = 1 + (clone | spread).long()                                # rows each Gaussian has after growth
     low = torch.sigmoid(before["opacities"]) < 0.005
     assert int(low.sum()) == 3
-    expected = {"duplicated": int(clone.sum()), "split": int(spread.sum()), "pruned": int(copies[low | (sky > 0)].sum())}
+    expected = {"duplicated": int(clone.sum()), "split": int(spread.sum()),
+                "pruned": int(copies[low | (sky > 0)].sum())}
     assert expected["pruned"] > int((low | (sky > 0)).sum()), "a pruned Gaussian that grew: its copy goes too"
     assert counts == expected
     n = 20 + expected["duplicated"] + expected["split"] - expected["pruned"]
     assert all(p.shape[0] == n for p in params.values())
-    assert state["grad2d"].shape == (n,) and float(state["grad2d"].abs().sum()) == 0.0 and float(state["count"].sum()) == 0.0
+    assert state["grad2d"].shape == (n,) and float(state["grad2d"].abs().sum()) == 0.0
+    assert state["count"].shape == (n,) and float(state["count"].sum()) == 0.0
     assert state["sky"].shape == (n,) and float(state["sky"].sum()) == 0.0, "sky-marked rows and their copies are gone"
     assert state["step"] == 3
 

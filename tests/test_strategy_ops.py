@@ -13,7 +13,8 @@ C = math.sqrt(0.5)
 # rows 1 and 4 get rotations written out by hand: 90 deg about z (unnormalised), 180 deg about x
 QUATS = torch.tensor([[0.3, 0.1, -0.2, 0.5], [2 * C, 0.0, 0.0, 2 * C], [0.9, 0.2, 0.1, 0.0],
                       [0.1, 0.7, 0.2, 0.3], [0.0, 1.0, 0.0, 0.0]])
-ROT = {1: torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), 4: torch.diag(torch.tensor([1.0, -1.0, -1.0]))}
+ROT = {1: torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+       4: torch.diag(torch.tensor([1.0, -1.0, -1.0]))}
 
 
 def stepped(per_group: bool = False):
@@ -109,7 +110,8 @@ def test_split():
         offset = ROT[s] @ (old["scales"][s].exp() * e)
         torch.testing.assert_close(params["means"][3 + row].detach(), old["means"][s] + offset)
     torch.testing.assert_close(params["means"][:3].detach(), old["means"][kept], rtol=0, atol=0)
-    torch.testing.assert_close(params["scales"].detach(), torch.cat([old["scales"][kept], old["scales"][src] - math.log(1.6)]))
+    expect_scales = torch.cat([old["scales"][kept], old["scales"][src] - math.log(1.6)])
+    torch.testing.assert_close(params["scales"].detach(), expect_scales)
     torch.testing.assert_close(params["scales"][3:].detach().exp(), old["scales"][src].exp() / 1.6)
     for k in ("quats", "opacities", "features"):
         torch.testing.assert_close(params[k].detach(), old[k][kept + src], rtol=0, atol=0)
