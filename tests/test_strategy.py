@@ -136,6 +136,22 @@ def test_opacity_reset_sets_every_opacity_to_the_value():
     assert float(opts["opacities"].state[params["opacities"]]["exp_avg"].abs().sum()) == 0.0
 
 
+def test_too_large_gaussians_are_pruned_after_the_first_reset():
+    params, opts = make_params(20, seed=2)
+    strategy = DefaultStrategy(scene_scale=18.0, grow_grad2d=math.inf, prune_scale3d=0.01, refine_start=0,
+                               refine_every=3, reset_every=2)
+    state, target = strategy.initialize_state(params), target_image()
+    for step in (1, 2, 3):
+        info, _ = forward_backward(strategy, params, opts, state, step, target)
+        largest = params["scales"].detach().exp().amax(-1)
+        faintest = float(torch.sigmoid(params["opacities"].detach()).min())
+        counts = strategy.step_post_backward(params, opts, state, step, info)
+    assert faintest > strategy.prune_opa, "after the reset (to 0.01) no Gaussian is pruned for its opacity"
+    too_large = int((largest > 0.01 * 18.0).sum())
+    assert 0 < too_large < 20 and counts == {"duplicated": 0, "split": 0, "pruned": too_large}
+    assert params["means"].shape[0] == 20 - too_large
+
+
 def test_absgrad_mode_accumulates_absolute_gradients():
     params, opts = make_params(20, seed=2)
     plain, absolute = DefaultStrategy(), DefaultStrategy(absgrad=True)

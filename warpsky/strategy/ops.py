@@ -53,7 +53,7 @@ def split(params: Params, optimizers: Optimizers, mask: torch.Tensor, n: int = 2
     ``n`` consecutive blocks of len(sel) rows (child j of source i at ``kept + j*len(sel) + i``).
     Child means are drawn from the source Gaussian, mean + R diag(s) eps with eps ~ N(0, I); child
     linear scales are s / (0.8 n), i.e. log-scales minus log(0.8 n); every other parameter and
-    every extra is copied from the source. Optimizer state of the children is ZERO (as in 3DGS):
+    every extra is copied from the source. ``generator`` (on the parameters' device) seeds eps. Optimizer state of the children is ZERO (as in 3DGS):
     each child sits about one source sigma away from the source mean and is 0.8 n times smaller,
     so the source's gradient moments do not describe it. Adam's step counter is per tensor, not
     per row, so at step t >> 1000 a zero-moment row's first update is about 3 lr in size
