@@ -205,5 +205,5 @@ def blend_backward(
                     d[10] = wp.abs(v_mx)
                     d[11] = wp.abs(v_my)
         total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
-        if lane == 0:
+        if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
             wp.atomic_add(grads, g, total)

@@ -73,9 +73,11 @@ def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spr
 
 
 def test_cuda_blocks_never_straddle_tiles():
-    from warpsky.ops.blend import MAX_BLOCK, _cuda_block
+    from warpsky.ops.blend import _cuda_block
 
-    for ts in range(1, 33):
-        b = _cuda_block(ts * ts)
-        assert (ts * ts) % b == 0 and b <= MAX_BLOCK
-    assert (_cuda_block(256), _cuda_block(1024), _cuda_block(24 * 24), _cuda_block(17 * 17)) == (256, 256, 192, 17)
+    for limit in (32, 256):
+        for ts in range(1, 33):
+            b = _cuda_block(ts * ts, limit)
+            assert (ts * ts) % b == 0 and b <= limit
+    assert [_cuda_block(n, 256) for n in (256, 1024, 24 * 24, 17 * 17)] == [256, 256, 192, 17]
+    assert [_cuda_block(n, 32) for n in (256, 64, 16, 9 * 9)] == [32, 32, 16, 27]

@@ -122,6 +122,27 @@ def run(sizes: list[str], device: torch.device, warmup: int, repeats: int) -> li
     return rows
 
 
+def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict[str, float]:
+    """Median ms of each stage alone: projection, binning (with its host sync), blend forward,
+    blend backward, projection backward."""
+    from warpsky.ops import bin_gaussians, blend_tiles, project_gaussians
+
+    timer = Timer(device)
+    means, quats, scales, opacities, colors = [p.detach().clone().requires_grad_() for p in params]
+    out: dict[str, list[float]] = {k: [] for k in ("project", "bin", "blend", "blend_bwd", "project_bwd")}
+    for _ in range(repeats + 1):
+        box = {}
+        out["project"].append(timer(lambda: box.update(p=project_gaussians(means, quats, scales, opacities, viewmat, K, width, height))))
+        m2, cn, z, radii = box["p"]
+        out["bin"].append(timer(lambda: box.update(b=bin_gaussians(m2, radii, z, width, height, 16))))
+        out["blend"].append(timer(lambda: box.update(o=blend_tiles(m2, cn, colors, opacities, z, box["b"], width, height))))
+        rgb, alpha, _ = box["o"]
+        v = [torch.ones_like(rgb), torch.ones_like(alpha)]
+        out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True))))
+        out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], list(box["g"]))))
+    return {k: statistics.median(v[1:]) for k, v in out.items()}
+
+
 HEADER = ("| image | Gaussians | intersections | device | forward ms | fwd+bwd ms | peak MB | "
           "reference fwd+bwd ms (float64, CPU) | speed-up fwd+bwd |\n|---|---|---|---|---|---|---|---|---|")
 
@@ -150,10 +171,24 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md", help="Markdown file to append to")
     ap.add_argument("--no-append", action="store_true", help="print only")
+    ap.add_argument("--stages", action="store_true", help="also time each stage alone")
+    ap.add_argument("--backward-block", type=int, nargs="+", default=None,
+                    help="compare limits on the backward's CUDA block size (threads); the first is kept")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
     print(line)
+    if args.stages or args.backward_block:
+        from warpsky.ops import blend
+
+        for spec in args.sizes:
+            width, height, n = (int(v) for v in spec.split("x"))
+            params, viewmat, K = bench_scene(n, width, height, device)
+            for limit in args.backward_block or [blend.BACKWARD_BLOCK_MAX]:
+                blend.BACKWARD_BLOCK_MAX = limit
+                times = stage_times(params, viewmat, K, width, height, device, args.repeats)
+                print(f"stages {spec} backward block <= {limit}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
+            blend.BACKWARD_BLOCK_MAX = (args.backward_block or [blend.BACKWARD_BLOCK_MAX])[0]
     print(HEADER)
     rows = run(args.sizes, device, args.warmup, args.repeats)
     if not args.no_append:

@@ -64,27 +64,31 @@ class _BlendTiles(torch.autograd.Function):
         return packed[:, 0:2], packed[:, 2:5], packed[:, 5:8], packed[:, 8], packed[:, 9], None, None, None, None
 
 
-#: Most threads per CUDA block: a 32x32 tile as one block of 1,024 threads asks for more
-#: registers than the backward may have ("too many resources requested", seen on an H200).
-MAX_BLOCK = 256
+#: Most threads per CUDA block of the forward and of the backward. A 32x32 tile as one block of
+#: 1,024 threads asks for more registers than the backward may have ("too many resources
+#: requested", seen on an H200). tools/bench_raster.py --backward-block measures the choice.
+FORWARD_BLOCK_MAX = 256
+BACKWARD_BLOCK_MAX = 256
 
 
-def _cuda_block(per_tile: int) -> int:
-    """Threads per CUDA block: the largest divisor of ``per_tile`` up to MAX_BLOCK, so that a
+def _cuda_block(per_tile: int, limit: int) -> int:
+    """Threads per CUDA block: the largest divisor of ``per_tile`` up to ``limit``, so that a
     block never straddles two tiles."""
-    return max(d for d in range(1, min(per_tile, MAX_BLOCK) + 1) if per_tile % d == 0)
+    return max(d for d in range(1, min(per_tile, limit) + 1) if per_tile % d == 0)
 
 
 def _reduction_block(dev: torch.device, per_tile: int) -> int:
     """Threads per block of the backward: (part of) a tile on CUDA, and on the CPU when Warp
     runs CPU blocks (``wp.config.enable_cpu_blocks``, which the tests use to check that path);
     else 1 (one pixel per block, no reduction)."""
-    return _cuda_block(per_tile) if dev.type == "cuda" or wp.config.enable_cpu_blocks else 1
+    if dev.type == "cuda" or wp.config.enable_cpu_blocks:
+        return _cuda_block(per_tile, BACKWARD_BLOCK_MAX)
+    return 1
 
 
 def _block_dim(dev: torch.device, per_tile: int) -> int | None:
-    """CUDA blocks of (part of) one image tile; the CPU ignores blocks."""
-    return _cuda_block(per_tile) if dev.type == "cuda" else None
+    """CUDA blocks of (part of) one image tile for the forward; the CPU ignores blocks."""
+    return _cuda_block(per_tile, FORWARD_BLOCK_MAX) if dev.type == "cuda" else None
 
 
 def _cotangent(g: torch.Tensor | None, n_pix: int, d: int | None, dev: torch.device) -> torch.Tensor:
