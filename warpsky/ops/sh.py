@@ -40,7 +40,8 @@ class _EvalSH(torch.autograd.Function):
                     _sh_kernel, dim=n,
                     inputs=[to_warp(means, wp.vec3), to_warp(coeffs, wp.vec3), vm, ctx.degree],
                     outputs=ctx.outputs,
-                    adj_inputs=[to_warp(v_means, wp.vec3), to_warp(v_coeffs, wp.vec3), wp.zeros_like(vm), 0],
+                    # no adjoint for the camera (one element all threads would add into atomically)
+                    adj_inputs=[to_warp(v_means, wp.vec3), to_warp(v_coeffs, wp.vec3), None, 0],
                     adj_outputs=[to_warp(v_colors.float(), wp.vec3)],
                     adjoint=True, device=warp_device(dev),
                 )
