@@ -80,14 +80,15 @@ def test_seamless_across_edges_and_corners(device):
         assert spread.max() < 1e-3  # continuous: a jump would be of the order of the texel values (~0.5)
 
 
-def test_smooth_function_reproduced():
+def test_smooth_function_reproduced(device):
     """Bilinear error is second order in 1/L between texel centres, first order in the band of
     half a texel along the face edges (where a tap is replaced by the adjacent face's edge texel)."""
     q = torch.randn(4000, 3, generator=torch.Generator().manual_seed(3))
     band = face_coords(face_of(q), q).abs().amax(-1)
     inner_err = {}
     for L in (16, 32):
-        err = (cubemap_lookup(q, cubemap_of(smooth, L)) - smooth(q)).abs().amax(-1)
+        got = cubemap_lookup(q.to(device), cubemap_of(smooth, L).to(device)).cpu()
+        err = (got - smooth(q)).abs().amax(-1)
         inner = band < 1 - 1.0 / L
         inner_err[L] = err[inner].max().item()
         assert inner_err[L] < 1.0 / L**2

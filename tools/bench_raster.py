@@ -140,7 +140,25 @@ def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict
         v = [torch.ones_like(rgb), torch.ones_like(alpha)]
         out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True))))
         out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], list(box["g"]))))
-    return {k: statistics.median(v[1:]) for k, v in out.items()}
+    times = {k: statistics.median(v[1:]) for k, v in out.items()}
+    times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].tiles_x * box["b"].tiles_y, device, repeats)
+    return times
+
+
+def sort_time(count: int, n_tiles: int, device, repeats: int) -> float:
+    """Median ms of the radix sort alone on ``count`` random (tile, depth) keys of the same width."""
+    import warp as wp
+
+    end_bit = 32 + max(1, (n_tiles - 1).bit_length())
+    timer = Timer(device)
+    src = torch.randint(0, 2**end_bit, (count,), dtype=torch.int64, device=device)
+    keys = torch.empty(2 * count, dtype=torch.int64, device=device)
+    vals = torch.empty(2 * count, dtype=torch.int32, device=device)
+    ms = []
+    for _ in range(repeats + 1):
+        keys[:count] = src
+        ms.append(timer(lambda: wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(vals), count, 0, end_bit)))
+    return statistics.median(ms[1:])
 
 
 HEADER = ("| image | Gaussians | intersections | device | forward ms | fwd+bwd ms | peak MB | "

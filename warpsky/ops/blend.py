@@ -66,9 +66,11 @@ class _BlendTiles(torch.autograd.Function):
 
 #: Most threads per CUDA block of the forward and of the backward. A 32x32 tile as one block of
 #: 1,024 threads asks for more registers than the backward may have ("too many resources
-#: requested", seen on an H200). tools/bench_raster.py --backward-block measures the choice.
+#: requested", seen on an H200). For the backward, blocks of one warp (32 threads: 8 atomic
+#: adds per Gaussian and 16x16 tile) beat whole-tile blocks: blend backward 6.97 ms against
+#: 8.94 ms at 1M Gaussians, 1920x1080, H200, 2026-12-13 (tools/bench_raster.py --backward-block).
 FORWARD_BLOCK_MAX = 256
-BACKWARD_BLOCK_MAX = 256
+BACKWARD_BLOCK_MAX = 32
 
 
 def _cuda_block(per_tile: int, limit: int) -> int:
