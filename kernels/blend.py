@@ -121,6 +121,7 @@ def blend_backward(
     tile_size: int,
     tiles_x: int,
     block: int,
+    skip_missed: int,
     out_t: wp.array(dtype=float),
     out_last: wp.array(dtype=wp.int32),
     v_rgb: wp.array(dtype=wp.vec3),
@@ -135,7 +136,8 @@ def blend_backward(
     ``block`` is ``tile_size^2`` (one block per image tile: the reduction spares the atomics on
     Gaussians that many pixels share) or 1 (one pixel per block, no reduction: the CPU's choice).
     All threads of a block walk the tile's list together from the block's deepest last index,
-    so every thread reaches each cooperative reduction.
+    so every thread reaches each cooperative reduction. With ``skip_missed`` a cheaper integer
+    reduction first checks whether any pixel of the block met the Gaussian.
     """
     blk, lane = wp.tid()
     pix = pixel_of(blk * block + lane, tile_size, tiles_x)
@@ -166,6 +168,7 @@ def blend_backward(
         k = block_last - step
         g = gauss_ids[k]
         d = GradVec()
+        hit = int(0)
         if k <= last:
             s = gaussian_sigma(means2d[g], conics[g], px, py)
             gauss = wp.exp(-s[0])
@@ -184,6 +187,7 @@ def blend_backward(
                 )
                 behind_rgb = behind_rgb + w * c
                 behind_depth = behind_depth + w * z
+                hit = 1
                 v_c = w * g_rgb
                 d[5] = v_c[0]
                 d[6] = v_c[1]
@@ -204,6 +208,11 @@ def blend_backward(
                     d[8] = gauss * v_a
                     d[10] = wp.abs(v_mx)
                     d[11] = wp.abs(v_my)
+        if skip_missed != 0:
+            # one integer reduction tells the whole block whether any of its pixels met g;
+            # when none did, the 12-wide reduction is skipped (the value is block-uniform)
+            if wp.tile_max(wp.tile(hit))[0] == 0:
+                continue
         total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
         if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
             wp.atomic_add(grads, g, total)

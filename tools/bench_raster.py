@@ -192,21 +192,27 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true", help="also time each stage alone")
     ap.add_argument("--backward-block", type=int, nargs="+", default=None,
                     help="compare limits on the backward's CUDA block size (threads); the first is kept")
+    ap.add_argument("--skip-missed", choices=["on", "off", "both"], default=None,
+                    help="compare the backward with and without its any-pixel-hit check")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
     print(line)
-    if args.stages or args.backward_block:
+    if args.stages or args.backward_block or args.skip_missed:
         from warpsky.ops import blend
 
+        blocks = args.backward_block or [blend.BACKWARD_BLOCK_MAX]
+        skips = {None: [blend.SKIP_MISSED], "on": [True], "off": [False], "both": [True, False]}[args.skip_missed]
         for spec in args.sizes:
             width, height, n = (int(v) for v in spec.split("x"))
             params, viewmat, K = bench_scene(n, width, height, device)
-            for limit in args.backward_block or [blend.BACKWARD_BLOCK_MAX]:
-                blend.BACKWARD_BLOCK_MAX = limit
-                times = stage_times(params, viewmat, K, width, height, device, args.repeats)
-                print(f"stages {spec} backward block <= {limit}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
-            blend.BACKWARD_BLOCK_MAX = (args.backward_block or [blend.BACKWARD_BLOCK_MAX])[0]
+            for limit in blocks:
+                for skip in skips:
+                    blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = limit, skip
+                    times = stage_times(params, viewmat, K, width, height, device, args.repeats)
+                    print(f"stages {spec} backward block <= {limit}, skip_missed {skip}: "
+                          + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
+        blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = blocks[0], skips[0]
     print(HEADER)
     rows = run(args.sizes, device, args.warmup, args.repeats)
     if not args.no_append:

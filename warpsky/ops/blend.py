@@ -54,7 +54,7 @@ class _BlendTiles(torch.autograd.Function):
                     inputs=[
                         to_warp(bins.ranges), to_warp(bins.gauss_ids), to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3),
                         to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths), width, height, bins.tile_size,
-                        bins.tiles_x, block, to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]),
+                        bins.tiles_x, block, int(SKIP_MISSED and block > 1), to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]),
                         to_warp(cot[2]), to_warp(packed, GradVec),
                     ],
                     device=warp_device(dev), block_dim=block,
@@ -71,6 +71,9 @@ class _BlendTiles(torch.autograd.Function):
 #: 8.94 ms at 1M Gaussians, 1920x1080, H200, 2026-12-13 (tools/bench_raster.py --backward-block).
 FORWARD_BLOCK_MAX = 256
 BACKWARD_BLOCK_MAX = 32
+#: Skip the backward's 12-wide block reduction for Gaussians that no pixel of the block met,
+#: found by a 1-wide reduction first (tools/bench_raster.py --skip-missed measures both).
+SKIP_MISSED = True
 
 
 def _cuda_block(per_tile: int, limit: int) -> int:
