@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/warpsky demo -o demo-out
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(VENV)/bin/pytest -q
 
 clean:
 	rm -rf $(VENV) demo-out
