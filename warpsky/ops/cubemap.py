@@ -27,67 +27,13 @@ import functools
 import torch
 import warp as wp
 
+from warpsky.cubemap_frame import FACE_BASES, FACE_NAMES, cubemap_directions, face_coords, face_of, face_point, texel_grid
 from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
 
 from .interop import on_stream, to_warp
 
-FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
-
-# Rows S, T, M per face: the direction of face point (sc, tc) is M + sc * S + tc * T.
-FACE_BASES = torch.tensor(
-    [
-        [[0, 0, -1], [0, -1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, -1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, -1, 0]],
-        [[1, 0, 0], [0, -1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, -1, 0], [0, 0, -1]],
-    ],
-    dtype=torch.float64,
-)
-
-
-def face_of(directions: torch.Tensor) -> torch.Tensor:
-    """Face index [...] (0..5) of directions [..., 3]: the major axis, ties going to x then y."""
-    a = directions.abs()
-    axis = torch.where((a[..., 0] >= a[..., 1]) & (a[..., 0] >= a[..., 2]), 0, torch.where(a[..., 1] >= a[..., 2], 1, 2))
-    negative = directions.gather(-1, axis.unsqueeze(-1)).squeeze(-1) < 0
-    return 2 * axis + negative.long()
-
-
-def face_coords(face: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
-    """(sc, tc) [..., 2] of directions [..., 3] projected onto the planes of faces [...]."""
-    b = FACE_BASES.to(directions)[face]  # [..., 3, 3]
-    proj = (b @ directions.unsqueeze(-1)).squeeze(-1)  # [..., 3]: S.d, T.d, M.d
-    return proj[..., :2] / proj[..., 2:]
-
-
-def face_point(face: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
-    """Directions [..., 3] (not normalised) of face points (sc, tc) = coords [..., 2]."""
-    b = FACE_BASES.to(coords)[face]
-    return b[..., 2, :] + coords[..., :1] * b[..., 0, :] + coords[..., 1:] * b[..., 1, :]
-
-
-def _texel_grid(n: int, L: int, offset: int, device, dtype) -> torch.Tensor:
-    """Face coordinates [6, n, n, 2] (sc, tc) of texel centres (i, j) = (r - offset, c - offset)."""
-    centres = (torch.arange(n, device=device, dtype=dtype) - offset + 0.5) * (2.0 / L) - 1.0
-    tc, sc = torch.meshgrid(centres, centres, indexing="ij")
-    return torch.stack([sc, tc], dim=-1).expand(6, n, n, 2)
-
-
-def cubemap_directions(L: int, *, device=None, dtype=torch.float32) -> torch.Tensor:
-    """Unit directions [6, L, L, 3] of the texel centres of a cubemap of side ``L``.
-
-    ``cubemap_directions(L)[f, i, j]`` is the world direction that looks at row i, column j of
-    face f; evaluating a function of direction there makes a cubemap of that function.
-    """
-    if int(L) < 1:
-        raise ValueError(f"L must be >= 1, got {L}")
-    L = int(L)
-    faces = torch.arange(6, device=device).view(6, 1, 1).expand(6, L, L)
-    d = face_point(faces, _texel_grid(L, L, 0, device, torch.float64))
-    return torch.nn.functional.normalize(d, dim=-1).to(dtype)
-
+__all__ = ["FACE_BASES", "FACE_NAMES", "cubemap_directions", "cubemap_lookup", "cubemap_lookup_torch", "face_coords",
+           "face_of", "face_point", "pad_cubemap"]
 
 @functools.lru_cache(maxsize=8)
 def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -98,7 +44,7 @@ def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Te
     filled separately by :func:`pad_cubemap`.)
     """
     n = L + 2
-    coords = _texel_grid(n, L, 1, device, torch.float64)
+    coords = texel_grid(n, L, 1, device, torch.float64)
     own = torch.arange(6, device=device).view(6, 1, 1).expand(6, n, n)
     dirs = face_point(own, coords)
     face = face_of(dirs)

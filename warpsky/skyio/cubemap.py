@@ -1,4 +1,4 @@
-"""Cubemap geometry and on-disk layouts (pure numpy).
+"""Cubemap geometry and on-disk layouts (numpy; the cube frame is warpsky.cubemap_frame).
 
 In memory a cubemap is float32 ``[6, 3, L, L]``: face, RGB, texel row, texel column, in linear
 light. Faces are ordered ``+X, -X, +Y, -Y, +Z, -Z`` (:data:`FACES`) and oriented as OpenGL cube
@@ -27,25 +27,17 @@ Image layouts (``[H, W, 3]`` float32, row 0 at the top), see docs/sky-files.md:
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from warpsky.cubemap_frame import FACE_NAMES, cubemap_directions, face_coords, face_of, face_point
 
 #: face order of the leading axis, and the suffixes of six-file sets.
-FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+FACES = FACE_NAMES
 FACE_SUFFIXES = ("px", "nx", "py", "ny", "pz", "nz")
 #: single-image layouts and their (width, height) in units of L.
 LAYOUT_SHAPES = {"cross": (4, 3), "strip": (6, 1)}
 #: (column, row) in units of L of each face in the cross, in FACES order.
 CROSS_CELLS = ((2, 1), (0, 1), (1, 0), (1, 2), (1, 1), (3, 1))
-
-# Per face: (axis of ma, sign of ma, (axis, sign) of sc, (axis, sign) of tc), from the table above.
-_FACE_AXES = (
-    (0, +1, (2, -1), (1, -1)),
-    (0, -1, (2, +1), (1, -1)),
-    (1, +1, (0, +1), (2, +1)),
-    (1, -1, (0, +1), (2, -1)),
-    (2, +1, (0, +1), (1, -1)),
-    (2, -1, (0, -1), (1, -1)),
-)
-
 
 def check_cubemap(cube: np.ndarray, name: str) -> np.ndarray:
     """Return ``cube`` as float32 ``[6, 3, L, L]``; ValueError naming ``name`` on a bad shape,
@@ -68,21 +60,15 @@ def check_texels(values: np.ndarray, name: str) -> None:
 
 def face_st_to_direction(face: int, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Unit world directions ``[..., 3]`` of face coordinates ``s, t`` in [0, 1] on ``face``."""
-    ma_axis, ma_sign, (sc_axis, sc_sign), (tc_axis, tc_sign) = _FACE_AXES[face]
-    s = np.asarray(s, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
-    d = np.zeros(np.broadcast(s, t).shape + (3,))
-    d[..., ma_axis] = ma_sign
-    d[..., sc_axis] = sc_sign * (2.0 * s - 1.0)
-    d[..., tc_axis] = tc_sign * (2.0 * t - 1.0)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    s, t = np.broadcast_arrays(np.asarray(s, dtype=np.float64), np.asarray(t, dtype=np.float64))
+    coords = torch.from_numpy(np.stack([2.0 * s - 1.0, 2.0 * t - 1.0], axis=-1))
+    d = face_point(torch.full(s.shape, int(face), dtype=torch.long), coords)
+    return torch.nn.functional.normalize(d, dim=-1).numpy()
 
 
 def texel_directions(size: int) -> np.ndarray:
     """Unit world directions of every texel centre, float64 ``[6, L, L, 3]`` (face, row, col)."""
-    c = (np.arange(size) + 0.5) / size
-    t, s = np.meshgrid(c, c, indexing="ij")
-    return np.stack([face_st_to_direction(f, s, t) for f in range(6)])
+    return cubemap_directions(size, dtype=torch.float64).numpy()
 
 
 def direction_to_face_st(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -90,17 +76,10 @@ def direction_to_face_st(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
 
     Ties between equal-magnitude components go to the lower axis (x, then y, then z).
     """
-    d = np.asarray(d, dtype=np.float64)
-    axis = np.argmax(np.abs(d), axis=-1)
-    ma = np.take_along_axis(d, axis[..., None], axis=-1)[..., 0]
-    face = 2 * axis + (ma < 0)
-    s = np.empty(ma.shape)
-    t = np.empty(ma.shape)
-    for f, (_, _, (sc_axis, sc_sign), (tc_axis, tc_sign)) in enumerate(_FACE_AXES):
-        m = face == f
-        s[m] = (sc_sign * d[..., sc_axis][m] / np.abs(ma[m]) + 1.0) / 2.0
-        t[m] = (tc_sign * d[..., tc_axis][m] / np.abs(ma[m]) + 1.0) / 2.0
-    return face, s, t
+    d = torch.from_numpy(np.asarray(d, dtype=np.float64))
+    face = face_of(d)
+    st = (face_coords(face, d) + 1.0) / 2.0
+    return face.numpy(), st[..., 0].numpy(), st[..., 1].numpy()
 
 
 def detect_layout(width: int, height: int, name: str) -> str:
