@@ -20,8 +20,7 @@ class _BlendTiles(torch.autograd.Function):
         depth = torch.zeros(n_pix, device=dev)
         t_final = torch.ones(n_pix, device=dev)
         last = torch.full((n_pix,), -1, dtype=torch.int32, device=dev)
-        gaussians = [to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3), to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths)]
-        common = [to_warp(bins.ranges), to_warp(bins.gauss_ids), *gaussians, width, height, bins.tile_size, bins.tiles_x]
+        common = _common_inputs(bins, means2d, conics, colors, opacities, depths, width, height)
         per_tile = bins.tile_size * bins.tile_size
         dim = bins.tiles_x * bins.tiles_y * per_tile
         if bins.num_intersections:
@@ -52,10 +51,9 @@ class _BlendTiles(torch.autograd.Function):
                 wp.launch_tiled(
                     blend_backward, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
                     inputs=[
-                        to_warp(bins.ranges), to_warp(bins.gauss_ids), to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3),
-                        to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths), width, height, bins.tile_size,
-                        bins.tiles_x, block, int(SKIP_MISSED and block > 1), to_warp(t_final), to_warp(last), to_warp(cot[0], wp.vec3), to_warp(cot[1]),
-                        to_warp(cot[2]), to_warp(packed, GradVec),
+                        *_common_inputs(bins, means2d, conics, colors, opacities, depths, width, height),
+                        block, int(SKIP_MISSED and block > 1), to_warp(t_final), to_warp(last),
+                        to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]), to_warp(packed, GradVec),
                     ],
                     device=warp_device(dev), block_dim=block,
                 )
@@ -94,6 +92,12 @@ def _reduction_block(dev: torch.device, per_tile: int) -> int:
 def _block_dim(dev: torch.device, per_tile: int) -> int | None:
     """CUDA blocks of (part of) one image tile for the forward; the CPU ignores blocks."""
     return _cuda_block(per_tile, FORWARD_BLOCK_MAX) if dev.type == "cuda" else None
+
+
+def _common_inputs(bins: TileBins, means2d, conics, colors, opacities, depths, width: int, height: int) -> list:
+    """The leading arguments shared by ``blend_forward`` and ``blend_backward``."""
+    return [to_warp(bins.ranges), to_warp(bins.gauss_ids), to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3),
+            to_warp(colors, wp.vec3), to_warp(opacities), to_warp(depths), width, height, bins.tile_size, bins.tiles_x]
 
 
 def _cotangent(g: torch.Tensor | None, n_pix: int, d: int | None, dev: torch.device) -> torch.Tensor:
