@@ -70,8 +70,9 @@ class _BlendTiles(torch.autograd.Function):
 FORWARD_BLOCK_MAX = 256
 BACKWARD_BLOCK_MAX = 32
 #: Skip the backward's 12-wide block reduction for Gaussians that no pixel of the block met,
-#: found by a 1-wide reduction first (tools/bench_raster.py --skip-missed measures both).
-SKIP_MISSED = True
+#: found by a 1-wide reduction first. Off until measured on a GPU (tools/bench_raster.py
+#: --skip-missed both); the tests check both paths on CPU blocks.
+SKIP_MISSED = False
 
 
 def _cuda_block(per_tile: int, limit: int) -> int:
