@@ -19,6 +19,10 @@ def register(subparsers) -> None:
     p.add_argument("--supersample", type=int, default=2, help="rays per pixel along each axis (default 2)")
     p.add_argument("--transients", type=int, nargs=2, default=(3, 6), metavar=("MIN", "MAX"),
                    help="people/cars per photo (default 3 6)")
+    p.add_argument("--views", choices=["wide", "close"], default="wide",
+                   help="wide: the building against the sky; close: close-ups with next to no sky")
+    p.add_argument("--same-appearance", action="store_true",
+                   help="every photo with the reference appearance (one capture session)")
     p.add_argument("--force", action="store_true", help="replace OUT if it exists")
     p.set_defaults(run=run)
 
@@ -31,7 +35,8 @@ def run(args) -> int:
 
     cfg = SynthConfig(photos=args.photos, size=args.size, seed=args.seed, test_every=args.test_every,
                       supersample=args.supersample, points=args.points,
-                      min_transients=args.transients[0], max_transients=args.transients[1])
+                      min_transients=args.transients[0], max_transients=args.transients[1],
+                      vary_appearance=not args.same_appearance, views=args.views)
     out = generate(args.out, cfg, overwrite=args.force)
     meta = json.loads((Path(out) / "truth" / "appearance.json").read_text())
     n_test = sum(p["split"] == "test" for p in meta["photos"].values())

@@ -46,7 +46,11 @@ from .world import albedo, light_dir, sample_transients, static_shapes, transien
 @dataclass
 class SynthConfig:
     """Generator settings. ``size``: image width in px (height = 3/4 of it); ``test_every``: every
-    k-th photo is a test photo (0: none); ``supersample``: rays per pixel along each axis."""
+    k-th photo is a test photo (0: none); ``supersample``: rays per pixel along each axis;
+    ``vary_appearance``: False shoots every photo with the reference appearance (one capture
+    session); ``views``: "wide" (the building against the sky) or "close" (close-ups looking
+    down at the walls and the ground: next to no sky in the photos).
+    """
 
     photos: int = 32
     size: int = 128
@@ -56,8 +60,12 @@ class SynthConfig:
     points: int = 4000
     min_transients: int = 3
     max_transients: int = 6
+    vary_appearance: bool = True
+    views: str = "wide"
 
     def __post_init__(self):
+        if self.views not in ("wide", "close"):
+            raise ValueError(f"views must be 'wide' or 'close', got {self.views!r}")
         if self.photos < 2:
             raise ValueError(f"photos must be >= 2, got {self.photos}")
         if self.size < 8:
@@ -89,11 +97,12 @@ def sample_cameras(cfg: SynthConfig, rng: np.random.Generator) -> list[dict]:
     """Cameras around the front of the building: name, viewmat [4,4], K [3,3], width, height."""
     w, h = cfg.size, max(1, round(cfg.size * 3 / 4))
     cams = []
+    close = cfg.views == "close"
     for i in range(cfg.photos):
         az = math.radians(-160 + 140 * (i + rng.uniform(0.1, 0.9)) / cfg.photos)
-        rad = rng.uniform(6.0, 8.5)
-        eye = np.array([rad * math.cos(az), rad * math.sin(az), rng.uniform(0.4, 2.0)])
-        target = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), rng.uniform(1.0, 1.6)])
+        rad = rng.uniform(3.2, 4.0) if close else rng.uniform(6.0, 8.5)
+        eye = np.array([rad * math.cos(az), rad * math.sin(az), rng.uniform(2.2, 2.6) if close else rng.uniform(0.4, 2.0)])
+        target = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), rng.uniform(0.0, 0.3) if close else rng.uniform(1.0, 1.6)])
         hfov = math.radians(rng.uniform(50, 65))
         f = (w / 2) / math.tan(hfov / 2)
         K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
@@ -212,7 +221,9 @@ def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tup
             rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[surf.hit])
             src.append(torch.full((int(surf.hit.sum()),), c))
             found += int(surf.hit.sum())
-    return torch.cat(xyz)[:count].numpy(), torch.cat(rgb)[:count].numpy(), torch.cat(src)[:count].numpy()
+    # a random subset, not the first ``count``: those would all come from the first cameras
+    keep = torch.from_numpy(rng.permutation(found)[:count])
+    return torch.cat(xyz)[keep].numpy(), torch.cat(rgb)[keep].numpy(), torch.cat(src)[keep].numpy()
 
 
 def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: list[np.ndarray]) -> list[list[tuple[int, np.ndarray]]]:
@@ -292,7 +303,8 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     sheet_every = max(1, -(-cfg.photos // CONTACT_SHEET_PHOTOS))
     with atomic_dir(out_dir) as tmp:
         for k, cam in enumerate(tqdm(cams, desc="rendering photos", unit="photo")):
-            app = REFERENCE if cam["name"] == reference_photo else sample_appearance(rng)
+            varied = cfg.vary_appearance and cam["name"] != reference_photo
+            app = sample_appearance(rng) if varied else REFERENCE
             n_occ = int(rng.integers(cfg.min_transients, cfg.max_transients + 1))
             occ = sample_transients(rng, cam["viewmat"], cam["K"], cam["width"], cam["height"], n_occ)
             out = render_view(cam, app, occ, cfg.supersample)
