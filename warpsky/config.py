@@ -152,14 +152,14 @@ class Config:
     def from_dict(cls, data: dict) -> Config:
         if not isinstance(data, dict) or set(data) - {"model", "loss"}:
             raise ValueError(f"config must be a dict with keys 'model' and 'loss', got {data!r:.200}")
-        return cls(model=_build(ModelConfig, data.get("model", {})), loss=_build(LossConfig, data.get("loss", {})))
+        return cls(model=dataclass_from_json(ModelConfig, data.get("model", {})), loss=dataclass_from_json(LossConfig, data.get("loss", {})))
 
     @classmethod
     def from_json(cls, text: str) -> Config:
         return cls.from_dict(json.loads(text))
 
 
-def _build(kind: type, values: dict):
+def dataclass_from_json(kind: type, values: dict):
     """An instance of dataclass ``kind`` from JSON values, type-checked field by field."""
     if not isinstance(values, dict):
         raise ValueError(f"{kind.__name__} must be a JSON object, got {values!r:.200}")

@@ -1,0 +1,27 @@
+"""``warpsky eval RUN_DIR``: PSNR / SSIM / LPIPS on the test split, render FPS; writes eval.json and eval.md."""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate a run on its test photos (PSNR, SSIM, LPIPS if available, FPS); writes RUN_DIR/eval.json",
+        description="Each test photo's appearance comes from its own photo through the encoders; --half uses the "
+        "left half for the appearance and scores the right half (NeRF-W protocol).",
+    )
+    p.add_argument("run_dir", help="run folder written by `warpsky train`")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default cpu)")
+    p.add_argument("--half", action="store_true", help="NeRF-W protocol: appearance from the left half, metrics on the right")
+    p.add_argument("--target", default="auto", choices=["auto", "photo", "clean"],
+                   help="score against the photo or a generated scene's truth/clean (auto: clean when present)")
+    p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from warpsky.eval import evaluate_run, markdown_table
+
+    report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips)
+    print(markdown_table(report), end="")
+    return 0

@@ -1,0 +1,50 @@
+"""``warpsky train SCENE_DIR -o RUN_DIR``: train the sky-aware model (or the plain 3DGS baseline)."""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    from warpsky.config import ABLATIONS
+
+    p = subparsers.add_parser(
+        "train",
+        help="train Gaussians + sky on a scene folder; writes a run folder (config, metrics, checkpoints, previews)",
+        description="Train on SCENE_DIR (from `warpsky prepare` or `warpsky generate`) into RUN_DIR. Ctrl-C writes a "
+        "checkpoint and stops; --resume continues from it.",
+    )
+    p.add_argument("scene", nargs="?", help="scene folder (optional with --resume: the run's own)")
+    p.add_argument("-o", "--out", required=True, help="run folder")
+    p.add_argument("--preset", default="default", choices=["fast", "cpu", "default"],
+                   help="fast: CPU smoke test (64 px, 200 it); cpu: recorded CPU runs (200 px, 3000 it); "
+                   "default: the 3DGS schedule (30k it, full networks)")
+    p.add_argument("--iterations", type=int, help="number of steps (overrides the preset; with --resume: the new total)")
+    p.add_argument("--max-side", type=int, help="longer image side in px (overrides the preset; 0: full size)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default cpu)")
+    p.add_argument("--baseline", action="store_true", help="plain 3DGS: no appearance, no sky, no masks")
+    p.add_argument("--ablation", default="full", choices=sorted(ABLATIONS), help="switch one part of the method off")
+    p.add_argument("--seed", type=int, help="random seed (overrides the preset)")
+    p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from warpsky.train.config import preset
+    from warpsky.train.driver import train
+    from warpsky.train.loop import baseline_config
+
+    cfg = None
+    if not args.resume:
+        if args.scene is None:
+            raise SystemExit("warpsky train: a scene folder is needed (unless --resume)")
+        cfg = preset(args.preset).with_ablation(args.ablation)
+        changes = {k: v for k, v in (("max_side", args.max_side), ("seed", args.seed)) if v is not None}
+        cfg = cfg.replace(**changes)
+        if args.baseline:
+            cfg = baseline_config(cfg)
+    trainer, interrupted = train(args.scene, args.out, cfg, preset=args.preset, device=args.device, resume=args.resume,
+                                 iterations=args.iterations, progress=not args.quiet)
+    state = "interrupted" if interrupted else "finished"
+    print(f"{state} at step {trainer.step} ({trainer.train_seconds:.0f} s, {trainer.params['means'].shape[0]} Gaussians); "
+          f"checkpoint {args.out}/checkpoints/last.pt" + ("; continue with --resume" if interrupted else ""))
+    return 130 if interrupted else 0

@@ -1,0 +1,181 @@
+"""Training settings (:class:`TrainConfig`), the whole configuration of a run (:class:`RunConfig`)
+and the named presets.
+
+A run's configuration is the model and loss configuration of :mod:`warpsky.config` plus a
+:class:`TrainConfig`. It is stored as ``RUN_DIR/config.json`` (plain JSON, type-checked on
+reading, unknown keys rejected) together with the run format version :data:`RUN_VERSION`.
+
+Learning rates follow 3DGS (Kerbl et al. 2023, ``arguments/__init__.py`` of graphdeco's code):
+means 1.6e-4 -> 1.6e-6 (exponential decay over the run) times the scene extent, log-scales
+5e-3, quaternions 1e-3, opacity logits 5e-2, SH DC 2.5e-3 and higher SH bands 2.5e-3 / 20. The
+per-Gaussian features F, the networks and T_sky have no published values; ours are stated below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+from warpsky.config import Config, LossConfig, ModelConfig, dataclass_from_json
+
+#: version of the run folder format (config.json, checkpoints); a folder with another is refused.
+RUN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything of a run that is neither the model nor the loss. Steps count iterations (one
+    training photo each)."""
+
+    iterations: int = 30_000
+    seed: int = 0
+    baseline: bool = False
+    """Plain 3DGS: no appearance encoders or MLP, no sky, no masks (L1 + D-SSIM on every pixel
+    over a black background). Same loop, same densification."""
+
+    # images
+    max_side: int = 0
+    """Photos are resized so that their longer side has at most this many pixels (0: full size)."""
+    downscale: float = 1.0
+    """Photos are divided by this factor first (1: none); max_side applies after it."""
+    test_every: int = 0
+    """Every k-th photo is a test photo; 0: the scene's split.tsv, else every 8th."""
+
+    # Gaussians
+    sh_degree: int = 3
+    sh_degree_interval: int = 1000
+    """The active SH degree rises by one every this many steps, up to sh_degree (3DGS)."""
+    init_opacity: float = 0.1
+    lr_means: float = 1.6e-4
+    lr_means_final: float = 1.6e-6
+    """Start and end learning rate of the means, times the scene extent (exponential decay)."""
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    lr_opacities: float = 5e-2
+    lr_sh0: float = 2.5e-3
+    lr_shN: float = 2.5e-3 / 20
+    lr_features: float = 2.5e-3
+    """Per-Gaussian features F (same rate as the SH DC term they sit beside)."""
+
+    # networks
+    lr_model: float = 1e-3
+    """Encoders, sky MLP, fine sky encoder and appearance MLP (one Adam)."""
+    lr_sky_texels: float = 1e-2
+    """T_sky, the implicit cubemap (a texture: a larger rate, as for the Gaussians' colours)."""
+
+    # density control (warpsky.strategy.DefaultStrategy; lengths in scene extents)
+    grow_grad2d: float = 0.0002
+    grow_scale3d: float = 0.01
+    prune_opa: float = 0.005
+    prune_scale3d: float = 0.1
+    refine_start: int = 500
+    refine_stop: int = 15_000
+    refine_every: int = 100
+    reset_every: int = 3000
+    cap_max: int = 1_000_000
+    absgrad: bool = False
+
+    # bookkeeping (0: never)
+    log_every: int = 10
+    eval_every: int = 5000
+    checkpoint_every: int = 5000
+    preview_every: int = 5000
+
+    def __post_init__(self):
+        for name in ("iterations", "sh_degree_interval", "refine_every", "reset_every", "cap_max"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("seed", "max_side", "test_every", "refine_start", "refine_stop",
+                     "log_every", "eval_every", "checkpoint_every", "preview_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.sh_degree <= 3:
+            raise ValueError(f"TrainConfig.sh_degree must be in 0..3, got {self.sh_degree}")
+        if not 0 < self.init_opacity < 1:
+            raise ValueError(f"TrainConfig.init_opacity must be in (0, 1), got {self.init_opacity}")
+        if self.downscale <= 0:
+            raise ValueError(f"TrainConfig.downscale must be > 0, got {self.downscale}")
+        for f in dataclasses.fields(self):
+            if f.name.startswith("lr_") and getattr(self, f.name) < 0:
+                raise ValueError(f"TrainConfig.{f.name} must be >= 0, got {getattr(self, f.name)}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Model, loss and training configuration of one run."""
+
+    train: TrainConfig = field(default_factory=TrainConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    @property
+    def method(self) -> Config:
+        return Config(model=self.model, loss=self.loss)
+
+    def replace(self, **train_changes) -> RunConfig:
+        """This configuration with some TrainConfig fields changed."""
+        return dataclasses.replace(self, train=dataclasses.replace(self.train, **train_changes))
+
+    def with_ablation(self, name: str) -> RunConfig:
+        """The switches of ablation ``name`` (a key of ``warpsky.config.ABLATIONS``) applied."""
+        cfg = self.method.ablation(name)
+        return dataclasses.replace(self, model=cfg.model, loss=cfg.loss)
+
+    def to_dict(self) -> dict:
+        return {"train": dataclasses.asdict(self.train), **self.method.to_dict()}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RunConfig:
+        if not isinstance(data, dict) or set(data) - {"train", "model", "loss"}:
+            raise ValueError(f"run config must be a dict with keys 'train', 'model', 'loss', got {data!r:.200}")
+        method = Config.from_dict({k: data.get(k, {}) for k in ("model", "loss")})
+        return cls(train=dataclass_from_json(TrainConfig, data.get("train", {})), model=method.model, loss=method.loss)
+
+
+def _fast() -> RunConfig:
+    """CPU tests and smoke runs: 64 px photos, a few hundred Gaussians, 200 steps, tiny networks."""
+    return RunConfig(
+        train=TrainConfig(
+            iterations=200, max_side=64, sh_degree=1, sh_degree_interval=100,
+            lr_means=1.6e-3, lr_means_final=1.6e-5, lr_sh0=1e-2, lr_features=1e-2, lr_opacities=5e-2,
+            lr_model=3e-3, lr_sky_texels=3e-2,
+            grow_grad2d=0.002, refine_start=40, refine_stop=160, refine_every=40, reset_every=10_000, cap_max=3000,
+            log_every=10, eval_every=0, checkpoint_every=0, preview_every=0,
+        ),
+        model=ModelConfig(
+            embedding_dim=16, encoder_input_size=64, encoder_channels=(8, 16, 16), cubemap_channels=4, cubemap_size=16,
+            sky_hidden=32, fine_sky_input_size=16, fine_sky_channels=(8, 16), fine_sky_dim=16, appearance_hidden=32,
+        ),
+    )
+
+
+def _cpu() -> RunConfig:
+    """Recorded CPU runs: about 200 px photos, a few thousand steps, small networks."""
+    return RunConfig(
+        train=TrainConfig(
+            iterations=3000, max_side=200, sh_degree=2, sh_degree_interval=600,
+            lr_means=8e-4, lr_means_final=8e-6, lr_sh0=5e-3, lr_features=5e-3,
+            lr_model=2e-3, lr_sky_texels=2e-2,
+            grow_grad2d=0.0008, refine_start=200, refine_stop=2400, refine_every=100, reset_every=1500, cap_max=60_000,
+            log_every=20, eval_every=1000, checkpoint_every=500, preview_every=1000,
+        ),
+        model=ModelConfig(
+            embedding_dim=32, encoder_input_size=128, encoder_channels=(16, 32, 32, 32), cubemap_channels=8, cubemap_size=32,
+            sky_hidden=32, fine_sky_input_size=32, fine_sky_channels=(16, 32), fine_sky_dim=32, appearance_hidden=64,
+        ),
+    )
+
+
+#: named presets: ``fast`` (CPU tests), ``cpu`` (recorded CPU runs), ``default`` (3DGS schedule, GPU).
+PRESETS = {"fast": _fast, "cpu": _cpu, "default": RunConfig}
+
+
+def preset(name: str) -> RunConfig:
+    """The RunConfig of preset ``name`` (a key of :data:`PRESETS`)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    return PRESETS[name]()

@@ -1,0 +1,134 @@
+"""A whole training run: run folder, progress bar, periodic evaluation, previews, checkpoints,
+``--resume`` and a clean stop on Ctrl-C (the first Ctrl-C finishes the current step, writes a
+checkpoint and returns; a second one interrupts at once)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from warpsky.data.scene import Scene, SceneError
+from warpsky.images import save_png
+from warpsky.skyio.color import srgb_to_linear
+from warpsky.skyio.files import write_preview_png
+
+from .checkpoint import RunDir, RunFolderError, load_checkpoint, save_checkpoint
+from .config import RunConfig
+from .loop import Trainer
+
+
+def open_scene(scene_dir: str | os.PathLike, cfg: RunConfig, undistort_cache: str | os.PathLike | None = None) -> Scene:
+    """Load a scene folder at the run's image size and split (clear errors for a missing folder)."""
+    root = Path(scene_dir)
+    if not root.is_dir():
+        raise SceneError(f"scene folder {root} does not exist")
+    t = cfg.train
+    return Scene.load(root, downscale=t.downscale if t.downscale != 1 else None, max_side=t.max_side or None,
+                      split=t.test_every or None, undistort_cache=undistort_cache)
+
+
+def open_run(run_dir: str | os.PathLike, device: str = "cpu") -> tuple[RunDir, Trainer]:
+    """The run folder and a Trainer restored from its last checkpoint, on ``device``."""
+    run = RunDir(run_dir)
+    meta, cfg = run.read_config()
+    trainer = Trainer(open_scene(meta["scene"], cfg, run.root / "undistorted"), cfg, device)
+    trainer.load_state_dict(load_checkpoint(run.checkpoint_path, cfg))
+    return run, trainer
+
+
+@torch.no_grad()
+def write_previews(trainer: Trainer, folder: Path) -> None:
+    """previews/step_NNNNNN.png: render | photo of the first test view (else the first training
+    view); previews/sky_NNNNNN.png: its predicted sky cubemap (cross layout), when there is one."""
+    ids = trainer.scene.indices("test") or trainer.train_ids
+    v = trainer.view(ids[0])
+    app = trainer.appearance(v["image"], v["sky"], v["static"]) if trainer.model is not None else None
+    image = trainer.render(v, app)["image"].clamp(0, 1)
+    save_png(folder / f"step_{trainer.step:06d}.png", torch.cat([image, v["image"]], dim=1))
+    if app is not None and app.sky_cubemap is not None:
+        # model colours are the photos' 8-bit (sRGB-encoded) values; the writer encodes linear light
+        cube = srgb_to_linear(app.sky_cubemap[0].float().cpu().numpy())
+        write_preview_png(folder / f"sky_{trainer.step:06d}.png", cube, operator="clip")
+
+
+class _StopFlag:
+    """SIGINT handler: the first Ctrl-C asks the loop to stop after the current step."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self):
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread: Ctrl-C stays a KeyboardInterrupt
+            self._previous = None
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: RunConfig | None = None,
+          preset: str = "custom", device: str = "cpu", resume: bool = False, iterations: int | None = None,
+          progress: bool = True) -> tuple[Trainer, bool]:
+    """Train a new run (``cfg`` into the new folder ``run_dir``) or, with ``resume``, continue the
+    run in ``run_dir`` from its last checkpoint (its config.json; ``iterations`` may extend it).
+    Returns the trainer and whether Ctrl-C stopped it early."""
+    from warpsky.eval import evaluate_views, summarize
+
+    run = RunDir(run_dir)
+    if resume:
+        meta, cfg = run.read_config()
+        if scene_dir is not None and Path(scene_dir).resolve() != Path(meta["scene"]):
+            raise RunFolderError(f"{run.root} was trained on {meta['scene']}, not {Path(scene_dir).resolve()}")
+        scene_dir, preset = meta["scene"], meta["preset"]
+        if iterations is not None:
+            cfg = cfg.replace(iterations=iterations)
+            run.write_config(scene_dir, cfg, preset, device)
+        scene = open_scene(scene_dir, cfg, run.root / "undistorted")
+    else:
+        if cfg is None or scene_dir is None:
+            raise ValueError("a new run needs a scene folder and a configuration")
+        if iterations is not None:
+            cfg = cfg.replace(iterations=iterations)
+        scene = open_scene(scene_dir, cfg, run.root / "undistorted")  # fail on a bad scene before creating the run
+        run.create(scene_dir, cfg, preset, device)
+    trainer = Trainer(scene, cfg, device)
+    if resume:
+        trainer.load_state_dict(load_checkpoint(run.checkpoint_path, cfg))
+    t = cfg.train
+    test_ids = trainer.scene.indices("test")
+    due = lambda every: every and (trainer.step % every == 0 or trainer.step == t.iterations)  # noqa: E731
+    bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not progress)
+    with _StopFlag() as stop:
+        while trainer.step < t.iterations and not stop.requested:
+            t0 = time.perf_counter()
+            row = trainer.train_step()
+            if trainer.device.type == "cuda":
+                torch.cuda.synchronize(trainer.device)
+            trainer.train_seconds += time.perf_counter() - t0
+            bar.update(1)
+            bar.set_postfix(loss=f"{row['total']:.4f}", psnr=f"{row['psnr']:.2f}", gaussians=row["gaussians"])
+            if due(t.log_every):
+                run.log({"step": trainer.step, **row, "train_seconds": trainer.train_seconds})
+            if due(t.eval_every) and test_ids:
+                run.log({"step": trainer.step, "eval": summarize(evaluate_views(trainer, test_ids))})
+            if due(t.preview_every):
+                write_previews(trainer, run.previews)
+            if due(t.checkpoint_every):
+                save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
+        save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
+    bar.close()
+    return trainer, stop.requested

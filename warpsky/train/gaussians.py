@@ -1,0 +1,82 @@
+"""Gaussians from the sparse points of a scene, their optimizers and learning rates.
+
+Parameter dict (the layout of :mod:`warpsky.strategy.ops`, every entry [N, ...] float32):
+``means`` [N,3] world units, ``quats`` [N,4] (w,x,y,z), ``scales`` [N,3] LOG standard deviations,
+``opacities`` [N] LOGITS, ``sh0`` [N,1,3] SH DC, ``shN`` [N,K-1,3] higher SH bands (K = (d+1)^2),
+and, when the model has them, ``features`` [N,D] (the per-Gaussian feature F).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from warpsky.models.appearance import SH_C0
+
+#: Adam's eps for the Gaussians (3DGS uses 1e-15: gradients of far-away Gaussians are tiny).
+ADAM_EPS = 1e-15
+
+
+def nearest_neighbour_distance(points: torch.Tensor, k: int = 3, chunk: int = 2048) -> torch.Tensor:
+    """sqrt of the mean squared distance of each point [N,3] to its ``k`` nearest others -> [N]
+    (world units; 3DGS's initial scale). Brute force in chunks of ``chunk`` rows (O(N^2) work)."""
+    n = points.shape[0]
+    k = min(k, n - 1)
+    if k < 1:
+        return torch.ones(n, dtype=points.dtype, device=points.device)
+    out = []
+    for start in range(0, n, chunk):
+        d2 = torch.cdist(points[start:start + chunk], points).square()
+        d2[torch.arange(d2.shape[0]), torch.arange(start, start + d2.shape[0])] = torch.inf  # not itself
+        out.append(d2.topk(k, dim=1, largest=False).values.mean(1))
+    return torch.cat(out).clamp_min(1e-14).sqrt()
+
+
+def scene_extent(camera_centres: torch.Tensor) -> float:
+    """1.1 x the largest distance of a camera centre [C,3] from their mean (3DGS's
+    ``cameras_extent``), world units; 1.0 for a single camera."""
+    dist = (camera_centres - camera_centres.mean(0)).norm(dim=1).max().item()
+    return 1.1 * dist if dist > 0 else 1.0
+
+
+def init_gaussians(points: torch.Tensor, colors: torch.Tensor, sh_degree: int, opacity: float,
+                   features: torch.Tensor | None) -> dict[str, nn.Parameter]:
+    """Parameters (module doc) for Gaussians at ``points`` [N,3] with colours ``colors`` [N,3]
+    in [0,1]: isotropic, of the nearest-neighbour scale, identity rotation, opacity ``opacity``,
+    SH DC = (colour - 0.5) / C0 and zero higher bands up to ``sh_degree``; ``features`` [N,D] or None."""
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] == 0:
+        raise ValueError(f"the scene has no sparse points to start from (points {tuple(points.shape)})")
+    n = points.shape[0]
+    params = {
+        "means": points.clone(),
+        "quats": torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(n, 1).to(points),
+        "scales": nearest_neighbour_distance(points).log()[:, None].repeat(1, 3),
+        "opacities": torch.full((n,), math.log(opacity / (1 - opacity))).to(points),
+        "sh0": ((colors.to(points) - 0.5) / SH_C0)[:, None, :],
+        "shN": points.new_zeros(n, (sh_degree + 1) ** 2 - 1, 3),
+    }
+    if features is not None:
+        params["features"] = features.to(points).clone()
+    return {k: nn.Parameter(v.contiguous()) for k, v in params.items()}
+
+
+def make_optimizers(params: dict[str, nn.Parameter], lrs: dict[str, float]) -> dict[str, torch.optim.Adam]:
+    """One Adam per parameter (the strategy ops look parameters up by identity), learning
+    rate ``lrs[name]``."""
+    return {name: torch.optim.Adam([p], lr=lrs[name], eps=ADAM_EPS) for name, p in params.items()}
+
+
+def exponential_lr(start: float, end: float, step: int, steps: int) -> float:
+    """Log-linear interpolation from ``start`` at step 0 to ``end`` at ``steps`` (3DGS's
+    ``get_expon_lr_func`` without its warm-up delay)."""
+    t = min(max(step / max(steps, 1), 0.0), 1.0)
+    if start <= 0 or end <= 0:
+        return start * (1 - t) + end * t
+    return math.exp(math.log(start) * (1 - t) + math.log(end) * t)
+
+
+def sh_coefficients(params: dict[str, nn.Parameter], degree: int) -> torch.Tensor:
+    """SH [N, (degree+1)^2, 3] of the active ``degree``: DC then the first bands of ``shN``."""
+    return torch.cat([params["sh0"], params["shN"][:, : (degree + 1) ** 2 - 1]], dim=1)

@@ -1,0 +1,217 @@
+"""The trainer: Gaussians + sky-aware model + density control, one readable step at a time.
+
+One step (:meth:`Trainer.train_step`):
+
+1. pick a training photo (seeded generator);
+2. encode its appearance from the photo and its sky / static masks (l_s, l_b, l_sf, C_sky);
+3. bake the appearance MLP's colour residual into the Gaussians' SH DC term;
+4. rasterize (``validate=False``: no host syncs for input checks) with no background;
+5. compose with the sky looked up along jittered pixel rays (or a black background without one);
+6. losses (:func:`warpsky.losses.sky_aware_loss`), backward, one Adam step per parameter and one
+   for the networks, then the density-control strategy.
+
+The plain 3DGS baseline (``TrainConfig.baseline``) runs the same step with no model: no
+appearance, no sky (black background) and no masks (every pixel supervises).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from warpsky.data.scene import Scene, SceneError
+from warpsky.losses import sky_aware_loss
+from warpsky.models import Appearance, SkyAwareModel, compose_sky, pixel_ray_directions
+from warpsky.render import rasterize
+from warpsky.strategy import DefaultStrategy
+
+from .config import RunConfig
+from .gaussians import exponential_lr, init_gaussians, make_optimizers, scene_extent, sh_coefficients
+
+
+def baseline_config(cfg: RunConfig) -> RunConfig:
+    """``cfg`` as a plain 3DGS run: baseline on, and the loss switches that need masks or a
+    model off (so config.json says what ran)."""
+    loss = dataclasses.replace(cfg.loss, pseudo_masks=False, mutual_distillation=False, tv=False)
+    model = dataclasses.replace(cfg.model, sky_module=False)
+    return dataclasses.replace(cfg.replace(baseline=True), model=model, loss=loss)
+
+
+def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """PSNR [dB] of images [..., 3] in [0,1] (over ``mask`` [...] pixels when given)."""
+    err = (pred.detach() - target).square().mean(-1)
+    mse = err[mask.bool()].mean() if mask is not None else err.mean()
+    return float(-10.0 * torch.log10(mse.clamp_min(1e-10)))
+
+
+class Trainer:
+    """All training state of one run on one device (see the module doc).
+
+    ``scene`` is a loaded :class:`~warpsky.data.Scene` (views at training size), ``cfg`` the run
+    configuration. Views are read from disk once and kept on ``device``.
+    """
+
+    def __init__(self, scene: Scene, cfg: RunConfig, device: str | torch.device = "cpu"):
+        self.scene, self.cfg, self.device = scene, cfg, torch.device(device)
+        t = cfg.train
+        self.train_ids = scene.indices("train")
+        if not self.train_ids:
+            raise SceneError(f"scene {scene.root} has no training photos")
+        self.needs_masks = not t.baseline
+        if self.needs_masks and not scene.has_masks:
+            missing = next(v.name for v in scene.views if v.mask_path is None)
+            raise SceneError(
+                f"scene {scene.root} has no label map for {missing} in masks/; the sky-aware method needs pseudo "
+                "masks: run `warpsky prepare` on it, or train the plain baseline with --baseline"
+            )
+        torch.manual_seed(t.seed)  # network initialisation
+        self.model = None if t.baseline else SkyAwareModel(cfg.model).to(self.device)
+        self.extent = scene_extent(torch.stack([scene.views[i].camera_center for i in self.train_ids]))
+        points = scene.points.to(self.device)
+        features = self.model.init_features(points) if self.model is not None else None
+        self.params = init_gaussians(points, scene.colors, t.sh_degree, t.init_opacity, features)
+        self.optimizers = make_optimizers(self.params, self.gaussian_lrs(0))
+        self.model_optimizer = self._make_model_optimizer()
+        self.strategy = DefaultStrategy(
+            scene_scale=self.extent, grow_grad2d=t.grow_grad2d, grow_scale3d=t.grow_scale3d, prune_opa=t.prune_opa,
+            prune_scale3d=t.prune_scale3d, refine_start=t.refine_start, refine_stop=t.refine_stop,
+            refine_every=t.refine_every, reset_every=t.reset_every, cap_max=t.cap_max, absgrad=t.absgrad,
+        )
+        self.strategy_state = self.strategy.initialize_state(self.params)
+        self.step = 0
+        self.train_seconds = 0.0
+        self.view_generator = torch.Generator().manual_seed(t.seed)
+        self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
+        self.background = torch.zeros(3, device=self.device)
+        self._views: dict[int, dict] = {}
+
+    # ------------------------------------------------------------------ pieces
+
+    def _make_model_optimizer(self) -> torch.optim.Adam | None:
+        if self.model is None:
+            return None
+        t = self.cfg.train
+        texels = [p for n, p in self.model.named_parameters() if n == "sky.implicit"]
+        rest = [p for n, p in self.model.named_parameters() if n != "sky.implicit"]
+        groups = [{"params": rest, "lr": t.lr_model}] + ([{"params": texels, "lr": t.lr_sky_texels}] if texels else [])
+        return torch.optim.Adam(groups)
+
+    def gaussian_lrs(self, step: int) -> dict[str, float]:
+        """Learning rate of each Gaussian parameter at ``step`` (means decay, scaled by the extent)."""
+        t = self.cfg.train
+        lrs = {"means": exponential_lr(t.lr_means, t.lr_means_final, step, t.iterations) * self.extent,
+               "quats": t.lr_quats, "scales": t.lr_scales, "opacities": t.lr_opacities, "sh0": t.lr_sh0,
+               "shN": t.lr_shN, "features": t.lr_features}
+        return {k: v for k, v in lrs.items() if k in self.params}
+
+    @property
+    def sh_degree(self) -> int:
+        """Active SH degree at the current step."""
+        t = self.cfg.train
+        return min(t.sh_degree, self.step // t.sh_degree_interval)
+
+    @property
+    def has_sky(self) -> bool:
+        return self.model is not None and self.model.sky is not None
+
+    def view(self, i: int) -> dict:
+        """View ``i`` on the device: ``image`` [H,W,3]; ``sky``, ``static``, ``transient`` [H,W]
+        float32 0/1 (when masks are used); ``viewmat``, ``K``, ``width``, ``height``, ``name``."""
+        if i not in self._views:
+            item = self.scene[i]
+            v = {k: item[k] for k in ("name", "width", "height")}
+            v.update({k: item[k].to(self.device) for k in ("image", "viewmat", "K")})
+            if self.needs_masks:
+                v.update({k: item[k].to(self.device, torch.float32) for k in ("sky", "static", "transient")})
+            self._views[i] = v
+        return self._views[i]
+
+    def appearance(self, image: torch.Tensor, sky: torch.Tensor, static: torch.Tensor) -> Appearance | None:
+        """Appearance of one photo [H,W,3] with its sky and static masks [H,W] (None: baseline)."""
+        if self.model is None:
+            return None
+        as_batch = lambda m: m[None, None]  # noqa: E731  [H,W] -> [1,1,H,W]
+        return self.model(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static))
+
+    def render(self, view: dict, appearance: Appearance | None, jitter: bool = False) -> dict:
+        """Render ``view`` with ``appearance``: ``image`` [H,W,3] (composed with the sky, or over
+        the black background), ``alpha`` [H,W,1] accumulated opacity, ``meta`` of rasterize."""
+        p, d = self.params, self.sh_degree
+        colors = sh_coefficients(p, d)
+        if appearance is not None:
+            colors = self.model.bake_colors(colors, p.get("features"), appearance)
+        w, h = view["width"], view["height"]
+        rgb, alpha, meta = rasterize(
+            p["means"], p["quats"], p["scales"].exp(), torch.sigmoid(p["opacities"]), colors, view["viewmat"], view["K"],
+            w, h, sh_degree=d, absgrad=self.strategy.absgrad, validate=False,
+        )
+        if self.has_sky:
+            rays = pixel_ray_directions(view["viewmat"], view["K"], w, h, jitter=jitter, generator=self.generator)
+            sky = self.model.sky_colors(rays, appearance)
+        else:
+            sky = self.background.expand_as(rgb)
+        return {"image": compose_sky(rgb, alpha, sky), "alpha": alpha, "meta": meta}
+
+    # ------------------------------------------------------------------ the step
+
+    def train_step(self) -> dict[str, float]:
+        """One optimisation step on one training photo. Returns the loss terms, ``psnr`` [dB] on
+        the supervised pixels, ``gaussians`` and the strategy's counts."""
+        i = self.train_ids[int(torch.randint(len(self.train_ids), (1,), generator=self.view_generator))]
+        v = self.view(i)
+        app = self.appearance(v["image"], v["sky"], v["static"]) if self.model is not None else None
+        out = self.render(v, app, jitter=self.has_sky)
+        terms = sky_aware_loss(
+            out["image"], v["image"], out["alpha"], v.get("transient"), v.get("sky"),
+            app.l_s if app is not None else None, app.l_b if app is not None else None,
+            self.model.sky.implicit if self.has_sky else None, self.cfg.loss, sky_module=self.has_sky,
+        )
+        info = out["meta"]
+        info.update(width=v["width"], height=v["height"])
+        self.strategy.step_pre_backward(self.params, self.optimizers, self.strategy_state, self.step, info)
+        terms["total"].backward()
+        for name, lr in self.gaussian_lrs(self.step).items():
+            self.optimizers[name].param_groups[0]["lr"] = lr
+        for opt in [*self.optimizers.values(), *([self.model_optimizer] if self.model_optimizer else [])]:
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+        counts = self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, self.step, info,
+                                                  generator=self.generator)
+        self.step += 1
+        keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
+        row = {k: float(val.detach()) for k, val in terms.items()}
+        row.update(psnr=psnr(out["image"], v["image"], keep), gaussians=self.params["means"].shape[0], **counts)
+        return row
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly: step, parameters, optimizer states, model,
+        strategy state and RNG states (tensors on the device)."""
+        return {
+            "step": self.step,
+            "train_seconds": self.train_seconds,
+            "params": {k: p.detach().clone() for k, p in self.params.items()},
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "model": self.model.state_dict() if self.model is not None else None,
+            "model_optimizer": self.model_optimizer.state_dict() if self.model_optimizer else None,
+            "strategy": self.strategy_state,
+            "rng": {"view": self.view_generator.get_state(), "device": self.generator.get_state(),
+                    "torch": torch.get_rng_state()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (from this configuration; tensors may come from the CPU)."""
+        self.step, self.train_seconds = int(state["step"]), float(state["train_seconds"])
+        self.params = {k: torch.nn.Parameter(v.to(self.device)) for k, v in state["params"].items()}
+        self.optimizers = make_optimizers(self.params, self.gaussian_lrs(self.step))
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        if self.model is not None:
+            self.model.load_state_dict(state["model"])
+            self.model_optimizer.load_state_dict(state["model_optimizer"])
+        self.strategy_state = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in state["strategy"].items()}
+        self.view_generator.set_state(state["rng"]["view"].cpu())
+        self.generator.set_state(state["rng"]["device"].cpu())
+        torch.set_rng_state(state["rng"]["torch"].cpu())
