@@ -16,3 +16,13 @@ DEVICES = (["cpu"] if wp.is_cpu_available() else []) + (
 @pytest.fixture(params=DEVICES)
 def device(request) -> torch.device:
     return torch.device(request.param)
+
+
+@pytest.fixture(scope="session")
+def synth_scene(tmp_path_factory):
+    """A generated in-the-wild scene for the training tests: 10 photos of 64 x 48 px (2 test),
+    500 sparse points, one ray per pixel."""
+    from warpsky.synth.generate import SynthConfig, generate
+
+    cfg = SynthConfig(photos=10, size=64, seed=2, test_every=5, points=500, supersample=1)
+    return generate(tmp_path_factory.mktemp("synth") / "scene", cfg)

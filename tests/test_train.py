@@ -1,0 +1,102 @@
+"""End-to-end CPU training on the generated scene, the baseline switch and bad input."""
+
+import dataclasses
+import shutil
+
+import pytest
+import torch
+
+from warpsky.data.scene import SceneError
+from warpsky.eval import evaluate_views, summarize
+from warpsky.train.checkpoint import RunFolderError
+from warpsky.train.config import RunConfig, TrainConfig, preset
+from warpsky.train.driver import open_scene, train
+from warpsky.train.gaussians import exponential_lr, init_gaussians, nearest_neighbour_distance, scene_extent
+from warpsky.train.loop import Trainer, baseline_config
+
+#: Test-view PSNR [dB] against the clean truth that 150 fast-preset steps must exceed. Measured on
+#: this scene (2 cores): about 10.6 dB before training and 13.4-13.8 dB after 150 steps; 12 dB
+#: lies 1.4 dB above the start and leaves margin for float-order differences.
+PSNR_THRESHOLD = 12.0
+STEPS = 150
+
+
+@pytest.fixture(scope="module")
+def trained(synth_scene, tmp_path_factory):
+    cfg = preset("fast").replace(iterations=STEPS)
+    run = tmp_path_factory.mktemp("runs") / "method"
+    trainer, interrupted = train(synth_scene, run, cfg, preset="fast", progress=False)
+    return run, trainer, interrupted
+
+
+def test_training_raises_psnr_above_threshold(synth_scene, trained):
+    run, trainer, interrupted = trained
+    assert not interrupted and trainer.step == STEPS
+    fresh = Trainer(open_scene(synth_scene, trainer.cfg), trainer.cfg)
+    ids = trainer.scene.indices("test")
+    before = summarize(evaluate_views(fresh, ids))["psnr"]
+    after = summarize(evaluate_views(trainer, ids))["psnr"]
+    assert before < PSNR_THRESHOLD < after, (before, after)
+    assert (run / "config.json").is_file() and (run / "checkpoints" / "last.pt").is_file()
+    rows = (run / "metrics.jsonl").read_text().splitlines()
+    assert len(rows) == STEPS // trainer.cfg.train.log_every
+
+
+def test_baseline_disables_sky_appearance_and_masks(synth_scene, tmp_path):
+    cfg = baseline_config(preset("fast").replace(iterations=3))
+    assert cfg.train.baseline and not cfg.model.sky_module
+    assert not (cfg.loss.pseudo_masks or cfg.loss.mutual_distillation or cfg.loss.tv)
+    # a copy of the scene without masks trains as the baseline, and is refused by the method
+    bare = tmp_path / "bare"
+    shutil.copytree(synth_scene, bare, ignore=shutil.ignore_patterns("masks"))
+    with pytest.raises(SceneError, match="masks"):
+        Trainer(open_scene(bare, preset("fast")), preset("fast"))
+    trainer = Trainer(open_scene(bare, cfg), cfg)
+    assert trainer.model is None and trainer.model_optimizer is None and not trainer.has_sky
+    assert "features" not in trainer.params
+    row = trainer.train_step()
+    assert set(row) >= {"l1", "dssim", "total"} and not {"opacity", "tv", "md"} & set(row)
+    view = trainer.view(trainer.train_ids[0])
+    assert "transient" not in view and "sky" not in view
+    with torch.no_grad():
+        out = trainer.render(view, None)
+    # no sky: the image is the premultiplied Gaussian colour over black, alpha the coverage
+    assert out["image"].shape == (view["height"], view["width"], 3)
+    assert (out["image"] <= out["alpha"] + 1e-5).all()
+
+
+def test_gaussian_initialisation():
+    points = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]])
+    d = nearest_neighbour_distance(points, k=1)
+    torch.testing.assert_close(d, torch.tensor([1.0, 1.0, 2.0, 3.0]))
+    colors = torch.tensor([[0.5, 0.5, 0.5], [1.0, 0.0, 0.5], [0.2, 0.4, 0.6], [0.0, 0.0, 0.0]])
+    p = init_gaussians(points, colors, sh_degree=2, opacity=0.1, features=torch.zeros(4, 7))
+    assert p["shN"].shape == (4, 8, 3) and p["features"].shape == (4, 7)
+    torch.testing.assert_close(0.28209479177387814 * p["sh0"][:, 0] + 0.5, colors)
+    torch.testing.assert_close(torch.sigmoid(p["opacities"]), torch.full((4,), 0.1))
+    assert scene_extent(torch.tensor([[0.0, 0, 0], [2.0, 0, 0]])) == pytest.approx(1.1)
+    assert exponential_lr(1e-2, 1e-4, 50, 100) == pytest.approx(1e-3)
+    with pytest.raises(ValueError, match="no sparse points"):
+        init_gaussians(torch.zeros(0, 3), torch.zeros(0, 3), 1, 0.1, None)
+
+
+def test_bad_input_names_the_culprit(synth_scene, tmp_path):
+    cfg = preset("fast").replace(iterations=1)
+    with pytest.raises(SceneError, match="does-not-exist"):
+        train(tmp_path / "does-not-exist", tmp_path / "run", cfg, progress=False)
+    assert not (tmp_path / "run").exists()
+    train(synth_scene, tmp_path / "run", cfg, progress=False)
+    with pytest.raises(RunFolderError, match="already holds a run"):
+        train(synth_scene, tmp_path / "run", cfg, progress=False)
+    with pytest.raises(RunFolderError, match="not a warpsky run folder"):
+        train(None, tmp_path / "empty", resume=True, progress=False)
+    config = tmp_path / "run" / "config.json"
+    config.write_text(config.read_text().replace('"version": 1', '"version": 99'))
+    with pytest.raises(RunFolderError, match="another version"):
+        train(None, tmp_path / "run", resume=True, progress=False)
+    with pytest.raises(ValueError, match="TrainConfig.iterations"):
+        TrainConfig(iterations=0)
+    with pytest.raises(ValueError, match="unknown TrainConfig keys"):
+        RunConfig.from_dict({"train": {"iters": 3}})
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg
+    assert dataclasses.asdict(preset("default").train) == dataclasses.asdict(TrainConfig())

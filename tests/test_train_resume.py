@@ -1,0 +1,82 @@
+"""Checkpoints: Ctrl-C + --resume continues exactly, and a failed write keeps the old file."""
+
+import json
+import os
+import signal
+
+import pytest
+import torch
+
+from warpsky.train import checkpoint as ckpt
+from warpsky.train.config import preset
+from warpsky.train.driver import train
+from warpsky.train.loop import Trainer
+
+N, M = 25, 25
+
+
+def _config():
+    """Fast preset at 32 px with a refine (clone/split/prune) on each side of the interruption."""
+    return preset("fast").replace(iterations=N + M, max_side=32, refine_start=10, refine_every=10, refine_stop=45,
+                                  grow_grad2d=0.0005, log_every=5)
+
+
+def _interrupt_at(monkeypatch, step):
+    """Send SIGINT (Ctrl-C) to this process at the end of training step ``step``."""
+    original = Trainer.train_step
+
+    def step_then_interrupt(self):
+        row = original(self)
+        if self.step == step:
+            os.kill(os.getpid(), signal.SIGINT)
+        return row
+
+    monkeypatch.setattr(Trainer, "train_step", step_then_interrupt)
+
+
+def test_ctrl_c_then_resume_equals_uninterrupted_run(synth_scene, tmp_path, monkeypatch):
+    straight, _ = train(synth_scene, tmp_path / "straight", _config(), progress=False)
+
+    _interrupt_at(monkeypatch, N)
+    first, interrupted = train(synth_scene, tmp_path / "resumed", _config(), progress=False)
+    assert interrupted and first.step == N
+    monkeypatch.undo()
+    resumed, interrupted = train(None, tmp_path / "resumed", resume=True, progress=False)
+    assert not interrupted and resumed.step == N + M
+
+    a, b = straight.state_dict(), resumed.state_dict()
+    assert a["params"]["means"].shape[0] != straight.scene.points.shape[0]  # density control ran
+    assert a["params"].keys() == b["params"].keys()
+    for k in a["params"]:
+        torch.testing.assert_close(b["params"][k], a["params"][k], rtol=1e-5, atol=1e-6, msg=k)
+    for k in a["optimizers"]:
+        sa, sb = a["optimizers"][k]["state"][0], b["optimizers"][k]["state"][0]
+        torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], rtol=1e-4, atol=1e-10, msg=k)
+        assert float(sa["step"]) == float(sb["step"])
+    for k, v in a["model"].items():
+        torch.testing.assert_close(b["model"][k], v, rtol=1e-5, atol=1e-6, msg=k)
+    torch.testing.assert_close(b["strategy"]["grad2d"], a["strategy"]["grad2d"], rtol=1e-4, atol=1e-7)
+    assert torch.equal(a["rng"]["view"], b["rng"]["view"]) and torch.equal(a["rng"]["device"], b["rng"]["device"])
+    # the metrics log of the resumed run continues where the first part stopped
+    rows = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["step"] for r in rows] == list(range(5, N + M + 1, 5))
+
+
+def test_failed_checkpoint_write_keeps_the_previous_one(synth_scene, tmp_path, monkeypatch):
+    trainer, _ = train(synth_scene, tmp_path / "run", preset("fast").replace(iterations=2, max_side=32), progress=False)
+    path = tmp_path / "run" / "checkpoints" / "last.pt"
+    before = path.read_bytes()
+    trainer.train_step()
+
+    def broken_save(obj, f, *args, **kwargs):
+        with open(f, "wb") as out:
+            out.write(b"half a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ckpt.torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        ckpt.save_checkpoint(path, trainer.state_dict(), trainer.cfg)
+    assert path.read_bytes() == before
+    assert os.listdir(path.parent) == ["last.pt"]  # no temporary file left behind
+    monkeypatch.undo()
+    assert ckpt.load_checkpoint(path, trainer.cfg)["step"] == 2
