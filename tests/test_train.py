@@ -14,11 +14,12 @@ from warpsky.train.driver import open_scene, train
 from warpsky.train.gaussians import exponential_lr, init_gaussians, nearest_neighbour_distance, scene_extent
 from warpsky.train.loop import Trainer, baseline_config
 
-#: Test-view PSNR [dB] against the clean truth that 150 fast-preset steps must exceed. Measured on
-#: this scene (2 cores): about 10.6 dB before training and 13.4-13.8 dB after 150 steps; 12 dB
-#: lies 1.4 dB above the start and leaves margin for float-order differences.
-PSNR_THRESHOLD = 12.0
-STEPS = 150
+#: Test-view PSNR [dB] against the clean truth that STEPS fast-preset steps must exceed. Measured
+#: on this scene (2 cores, 2026-12-13): 11.3 dB before training, 14.5 dB after 100 steps (15.4 dB
+#: after 150). 12.5 dB is 1.2 dB above the start and 2 dB below the measured value, so a loop that
+#: does not learn fails and float-order differences between machines do not.
+PSNR_THRESHOLD = 12.5
+STEPS = 100
 
 
 @pytest.fixture(scope="module")

@@ -154,18 +154,19 @@ def _fast() -> RunConfig:
 
 
 def _cpu() -> RunConfig:
-    """Recorded CPU runs: about 200 px photos, a few thousand steps, small networks."""
-    return RunConfig(
-        train=TrainConfig(
-            iterations=3000, max_side=200, sh_degree=2, sh_degree_interval=600,
-            lr_means=8e-4, lr_means_final=8e-6, lr_sh0=5e-3, lr_features=5e-3,
-            lr_model=2e-3, lr_sky_texels=2e-2,
-            grow_grad2d=0.0008, refine_start=200, refine_stop=2400, refine_every=100, reset_every=1500, cap_max=60_000,
-            log_every=20, eval_every=1000, checkpoint_every=500, preview_every=1000,
+    """Recorded CPU runs (2 cores): about 100 px photos, 1000 steps, small networks, the fast
+    preset's raised learning rates (a short schedule), no opacity reset."""
+    fast = _fast()
+    return dataclasses.replace(
+        fast,
+        train=dataclasses.replace(
+            fast.train, iterations=1000, max_side=96, sh_degree=2, sh_degree_interval=300,
+            grow_grad2d=0.001, refine_start=100, refine_stop=800, refine_every=100, cap_max=20_000,
+            log_every=20, eval_every=250, checkpoint_every=250, preview_every=250,
         ),
-        model=ModelConfig(
-            embedding_dim=32, encoder_input_size=128, encoder_channels=(16, 32, 32, 32), cubemap_channels=8, cubemap_size=32,
-            sky_hidden=32, fine_sky_input_size=32, fine_sky_channels=(16, 32), fine_sky_dim=32, appearance_hidden=64,
+        model=dataclasses.replace(
+            fast.model, embedding_dim=32, encoder_input_size=96, encoder_channels=(16, 32, 32, 32), cubemap_channels=8,
+            cubemap_size=32, fine_sky_input_size=32, fine_sky_channels=(16, 32), fine_sky_dim=32, appearance_hidden=64,
         ),
     )
 
