@@ -84,6 +84,20 @@ def test_mutual_distillation():
     l_s = torch.tensor([[1.0, 2.0, 3.0]])
     l_b = torch.tensor([[1.0, 0.0, 4.0]])
     assert mutual_distillation(l_s, l_b).item() == pytest.approx(1.0)
+    # both embeddings are pulled towards each other: d/dl_s = sign(l_s - l_b) / 3, d/dl_b its negative
+    l_s.requires_grad_(True)
+    l_b.requires_grad_(True)
+    mutual_distillation(l_s, l_b).backward()
+    torch.testing.assert_close(l_s.grad, torch.tensor([[0.0, 1.0, -1.0]]) / 3)
+    torch.testing.assert_close(l_b.grad, -l_s.grad)
+
+
+def test_sky_opacity_loss_gradient_pushes_sky_opacity_down():
+    alpha = torch.tensor([[[0.5]], [[0.5]]], requires_grad=True)  # [2, 1, 1]
+    sky = torch.tensor([[1.0], [0.0]])
+    sky_opacity_loss(alpha, sky).backward()
+    # d/dO of -log(1 - (1 - eps) O) at O = 0.5 is (1 - eps) / 0.5 on the sky pixel, 0 elsewhere
+    torch.testing.assert_close(alpha.grad.flatten(), torch.tensor([2.0 * (1 - 1e-6), 0.0]))
 
 
 def test_sky_aware_loss_weights_and_switches():
