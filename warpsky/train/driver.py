@@ -51,9 +51,14 @@ def write_previews(trainer: Trainer, folder: Path) -> None:
     image = trainer.render(v, app)["image"].clamp(0, 1)
     save_png(folder / f"step_{trainer.step:06d}.png", torch.cat([image, v["image"]], dim=1))
     if app is not None and app.sky_cubemap is not None:
-        # model colours are the photos' 8-bit (sRGB-encoded) values; the writer encodes linear light
-        cube = srgb_to_linear(app.sky_cubemap[0].float().cpu().numpy())
-        write_preview_png(folder / f"sky_{trainer.step:06d}.png", cube, operator="clip")
+        write_sky_png(folder / f"sky_{trainer.step:06d}.png", app.sky_cubemap[0])
+
+
+def write_sky_png(path: str | os.PathLike, cubemap: torch.Tensor) -> None:
+    """A predicted cubemap [6,3,L,L] as a cross-layout PNG. The model's colours are the photos'
+    8-bit (sRGB-encoded) values, and the preview writer sRGB-encodes linear light, so they are
+    decoded first: the PNG shows the sky as the photos do."""
+    write_preview_png(path, srgb_to_linear(cubemap.detach().float().cpu().numpy()), operator="clip")
 
 
 class _StopFlag:
