@@ -7,13 +7,22 @@ import torch
 from PIL import Image
 
 from warpsky.data.scene import Scene
-from warpsky.segment.classes import SKY, TRANSIENT
+from warpsky.segment.classes import TRANSIENT
 from warpsky.synth.appearance import REFERENCE, Appearance, camera_response
 from warpsky.synth.generate import SynthConfig, generate, look_at, pixel_rays, render_view
 from warpsky.synth.raycast import cast
 from warpsky.synth.world import static_shapes
 
 CFG = SynthConfig(photos=12, size=64, seed=1, test_every=8, points=1500)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Small tensors on a shared CPU: one thread avoids OpenMP waits (see generate's docstring)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +53,7 @@ def test_layout_and_scene_load(synth):
         np.testing.assert_allclose(v.K.numpy(), meta["photos"][v.name]["K"], atol=1e-4)
         assert (v.width, v.height) == (64, 48)
     assert meta["reference_photo"] == "photo_001.png" and meta["photos"]["photo_001.png"]["split"] == "train"
+    assert "truth/reference/photo_NNN.png" in (root / "truth" / "README.md").read_text()
 
 
 def test_cameras_look_at_the_building(synth):
@@ -177,6 +187,8 @@ def test_same_seed_same_scene_and_bad_config(tmp_path):
         generate(tmp_path / "a", small)
     with pytest.raises(ValueError, match="photos must be >= 2"):
         SynthConfig(photos=1)
+    with pytest.raises(ValueError, match="test_every must be 0"):
+        SynthConfig(test_every=1)
     with pytest.raises(ValueError, match="min_transients"):
         SynthConfig(min_transients=4, max_transients=2)
 

@@ -122,6 +122,45 @@ def run(sizes: list[str], device: torch.device, warmup: int, repeats: int) -> li
     return rows
 
 
+def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict[str, float]:
+    """Median ms of each stage alone: projection, binning (with its host sync), blend forward,
+    blend backward, projection backward."""
+    from warpsky.ops import bin_gaussians, blend_tiles, project_gaussians
+
+    timer = Timer(device)
+    means, quats, scales, opacities, colors = [p.detach().clone().requires_grad_() for p in params]
+    out: dict[str, list[float]] = {k: [] for k in ("project", "bin", "blend", "blend_bwd", "project_bwd")}
+    for _ in range(repeats + 1):
+        box = {}
+        out["project"].append(timer(lambda: box.update(p=project_gaussians(means, quats, scales, opacities, viewmat, K, width, height))))
+        m2, cn, z, radii = box["p"]
+        out["bin"].append(timer(lambda: box.update(b=bin_gaussians(m2, radii, z, width, height, 16))))
+        out["blend"].append(timer(lambda: box.update(o=blend_tiles(m2, cn, colors, opacities, z, box["b"], width, height))))
+        rgb, alpha, _ = box["o"]
+        v = [torch.ones_like(rgb), torch.ones_like(alpha)]
+        out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True))))
+        out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], list(box["g"]))))
+    times = {k: statistics.median(v[1:]) for k, v in out.items()}
+    times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].tiles_x * box["b"].tiles_y, device, repeats)
+    return times
+
+
+def sort_time(count: int, n_tiles: int, device, repeats: int) -> float:
+    """Median ms of the radix sort alone on ``count`` random (tile, depth) keys of the same width."""
+    import warp as wp
+
+    end_bit = 32 + max(1, (n_tiles - 1).bit_length())
+    timer = Timer(device)
+    src = torch.randint(0, 2**end_bit, (count,), dtype=torch.int64, device=device)
+    keys = torch.empty(2 * count, dtype=torch.int64, device=device)
+    vals = torch.empty(2 * count, dtype=torch.int32, device=device)
+    ms = []
+    for _ in range(repeats + 1):
+        keys[:count] = src
+        ms.append(timer(lambda: wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(vals), count, 0, end_bit)))
+    return statistics.median(ms[1:])
+
+
 HEADER = ("| image | Gaussians | intersections | device | forward ms | fwd+bwd ms | peak MB | "
           "reference fwd+bwd ms (float64, CPU) | speed-up fwd+bwd |\n|---|---|---|---|---|---|---|---|---|")
 
@@ -150,10 +189,30 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md", help="Markdown file to append to")
     ap.add_argument("--no-append", action="store_true", help="print only")
+    ap.add_argument("--stages", action="store_true", help="also time each stage alone")
+    ap.add_argument("--backward-block", type=int, nargs="+", default=None,
+                    help="compare limits on the backward's CUDA block size (threads); the first is kept")
+    ap.add_argument("--skip-missed", choices=["on", "off", "both"], default=None,
+                    help="compare the backward with and without its any-pixel-hit check")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
     print(line)
+    if args.stages or args.backward_block or args.skip_missed:
+        from warpsky.ops import blend
+
+        blocks = args.backward_block or [blend.BACKWARD_BLOCK_MAX]
+        skips = {None: [blend.SKIP_MISSED], "on": [True], "off": [False], "both": [True, False]}[args.skip_missed]
+        for spec in args.sizes:
+            width, height, n = (int(v) for v in spec.split("x"))
+            params, viewmat, K = bench_scene(n, width, height, device)
+            for limit in blocks:
+                for skip in skips:
+                    blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = limit, skip
+                    times = stage_times(params, viewmat, K, width, height, device, args.repeats)
+                    print(f"stages {spec} backward block <= {limit}, skip_missed {skip}: "
+                          + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
+        blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = blocks[0], skips[0]
     print(HEADER)
     rows = run(args.sizes, device, args.warmup, args.repeats)
     if not args.no_append:

@@ -14,7 +14,8 @@ Layout of the output (the standard scene folder plus ``truth/``)::
     truth/depth/photo_NNN.npy      float32 [H,W] z-depth of the static scene (inf = sky)
     truth/appearance.json          per-photo appearance and transients, the reference, and
                                    which training photo was shot with the reference appearance
-    contact_sheet.png              photo | true labels | clean | reference, per photo
+    truth/README.md                this description
+    contact_sheet.png              photo | true labels | clean | reference (up to 16 photos)
 
 Pixel values are the mean of ``supersample``^2 rays per pixel (linear radiance, then the tone
 curve); labels are the majority class of those rays.
@@ -33,6 +34,7 @@ import torch
 from tqdm import tqdm
 
 from ..data.io import atomic_dir
+from ..data.prepare import CONTACT_SHEET_PHOTOS
 from ..data.split import split_every_k, write_nerfw_tsv
 from ..segment.classes import SKY, STATIC, TRANSIENT, save_label_map
 from ..segment.contact import contact_sheet, overlay
@@ -43,7 +45,8 @@ from .world import albedo, light_dir, sample_transients, static_shapes, transien
 
 @dataclass
 class SynthConfig:
-    """Generator settings. ``size``: image width in px (height = 3/4 of it)."""
+    """Generator settings. ``size``: image width in px (height = 3/4 of it); ``test_every``: every
+    k-th photo is a test photo (0: none); ``supersample``: rays per pixel along each axis."""
 
     photos: int = 32
     size: int = 128
@@ -61,6 +64,8 @@ class SynthConfig:
             raise ValueError(f"size must be >= 8 px, got {self.size}")
         if not 0 <= self.min_transients <= self.max_transients:
             raise ValueError(f"need 0 <= min_transients <= max_transients, got {self.min_transients}, {self.max_transients}")
+        if self.test_every == 1 or self.test_every < 0:
+            raise ValueError(f"test_every must be 0 (no test photos) or >= 2, got {self.test_every}")
         if self.supersample < 1:
             raise ValueError(f"supersample must be >= 1, got {self.supersample}")
 
@@ -254,10 +259,26 @@ def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray,
 
 
 def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overwrite: bool = False) -> Path:
-    """Generate the scene folder ``out_dir`` (see the module docstring); returns its path."""
+    """Generate the scene folder ``out_dir`` (see the module docstring); returns its path.
+
+    Runs torch single-threaded: the per-photo tensors are small, and on a busy CPU OpenMP's
+    waiting threads made 12 photos take 48 s instead of 3.6 s (measured on 2 shared cores).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _generate(Path(out_dir), cfg, overwrite)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _u8(image: torch.Tensor) -> np.ndarray:
+    return (image.numpy() * 255 + 0.5).astype(np.uint8)
+
+
+def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     from ..data.io import write_png, write_text
 
-    out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--force) to replace it")
     rng = np.random.default_rng(cfg.seed)
@@ -267,9 +288,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
     reference_photo = next(n for n, s in split.items() if s == "train")
     meta = {"generator": asdict(cfg), "reference": REFERENCE.to_dict(), "reference_photo": reference_photo,
             "light_dir": light_dir().tolist(), "photos": {}}
-    rows, depths = [], []
+    rows, captions, depths = [], [], []
+    sheet_every = max(1, -(-cfg.photos // CONTACT_SHEET_PHOTOS))
     with atomic_dir(out_dir) as tmp:
-        for cam in tqdm(cams, desc="rendering photos", unit="photo"):
+        for k, cam in enumerate(tqdm(cams, desc="rendering photos", unit="photo")):
             app = REFERENCE if cam["name"] == reference_photo else sample_appearance(rng)
             n_occ = int(rng.integers(cfg.min_transients, cfg.max_transients + 1))
             occ = sample_transients(rng, cam["viewmat"], cam["K"], cam["width"], cam["height"], n_occ)
@@ -292,15 +314,17 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig = SynthConfig(), overw
                 "transient_fraction": float((out["labels"] == TRANSIENT).float().mean()),
                 "sky_fraction": float((out["labels"] == SKY).float().mean()),
             }
-            u8 = lambda x: (x.numpy() * 255 + 0.5).astype(np.uint8)  # noqa: E731
-            rows.append([u8(out["photo"]), overlay(u8(out["photo"]), out["labels"].numpy()), u8(out["clean"]), u8(out["reference"])])
+            if k % sheet_every == 0:
+                photo = _u8(out["photo"])
+                rows.append([photo, overlay(photo, out["labels"].numpy()), _u8(out["clean"]), _u8(out["reference"])])
+                captions.append(f"{name} ({split[name]})")
         train = [i for i, c in enumerate(cams) if split[c["name"]] == "train"]
         xyz, rgb, src = sample_points([cams[i] for i in train], cfg.points, rng)
         write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths)
         write_nerfw_tsv(tmp / "split.tsv", split, dataset="warpsky-synth")
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
-        contact_sheet(rows, [f"{c['name']} ({split[c['name']]})" for c in cams],
-                      ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
+        write_text(tmp / "truth" / "README.md", f"# A generated in-the-wild scene (warpsky generate)\n\n{__doc__}")
+        contact_sheet(rows, captions, ["photo", "true labels", "clean", "reference"], tmp / "contact_sheet.png",
                       thumb_height=min(96, cams[0]["height"]), columns_of_rows=2,
                       footer="true labels: sky blue, static grey, transient red")
     return out_dir
