@@ -1,0 +1,104 @@
+"""``warpsky render RUN_DIR -o OUT``: frames (and an MP4) of a trained run under a chosen appearance."""
+
+from __future__ import annotations
+
+
+def add_photo_options(p) -> None:
+    """--mask / --backend / --backend-model / --resize: how a photo outside the scene is read."""
+    p.add_argument("--mask", help="label map PNG (0 transient, 1 static, 2 sky) of a photo that is not in the scene")
+    p.add_argument("--backend", choices=["deeplab-ade20k", "transformers"],
+                   help="segment a photo that is not in the scene with this pseudo-mask backend")
+    p.add_argument("--backend-model", help="the backend's model file or checkpoint (as `warpsky prepare --model`)")
+    p.add_argument("--resize", action="store_true",
+                   help="scale a photo of another size to the scene photo size of the closest aspect ratio")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default cpu)")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "render",
+        help="render a run under a photo's appearance, an interpolation of two, or an explicit sky cubemap",
+        description="Writes OUT/frame_NNNN.png and, for camera paths (orbit, JSON) and interpolations, OUT/video.mp4. "
+        "See docs/rendering.md.",
+    )
+    p.add_argument("run_dir", help="run folder written by `warpsky train`")
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--appearance", metavar="PHOTO", help="the appearance of this photo (in the scene or not)")
+    src.add_argument("--embedding-from", metavar="IMG_A", help="interpolate from this photo's embeddings (with --to)")
+    src.add_argument("--cubemap", metavar="SKY", help="explicit sky (EXR/HDR/PNG cubemap): the background and the "
+                     "fine sky encoder's input; embeddings: the training photos' mean")
+    p.add_argument("--to", metavar="IMG_B", help="interpolation end photo")
+    p.add_argument("--steps", type=int, default=30, help="interpolation steps, both ends included (default 30)")
+    p.add_argument("--layout", choices=["cross", "strip", "faces"], help="layout of --cubemap (default: detected)")
+    p.add_argument("--cameras", default="test", help="test, train, orbit or a JSON camera file (default test)")
+    p.add_argument("--view", type=int, help="render only camera number VIEW (0-based) of --cameras")
+    p.add_argument("--frames", type=int, help="orbit frames (default: --steps when interpolating, else 60)")
+    p.add_argument("--fps", type=float, default=24.0, help="MP4 frame rate (default 24)")
+    p.add_argument("--no-video", action="store_true", help="PNG frames only")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_photo_options(p)
+    p.set_defaults(run=run)
+
+
+def open_for_render(args):
+    """(RunDir, Trainer) of ``args.run_dir`` with SystemExit messages for bad run folders."""
+    from warpsky.data.scene import SceneError
+    from warpsky.train.checkpoint import RunFolderError
+    from warpsky.train.driver import open_run
+
+    try:
+        return open_run(args.run_dir, args.device)
+    except (RunFolderError, SceneError) as exc:
+        raise SystemExit(f"warpsky {args.command}: {exc}") from None
+
+
+def photo_appearance(trainer, args, photo):
+    """The appearance of ``photo`` with the --mask/--backend/--resize options."""
+    from warpsky.novel.sources import photo_appearance as appearance
+
+    backend = None
+    if args.backend is not None:
+        from warpsky.segment.backends import make_backend
+
+        backend = make_backend(args.backend, model=args.backend_model)
+    return appearance(trainer, photo, mask=args.mask, backend=backend, resize=args.resize)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from warpsky.novel import cameras, frames, sources
+
+    if args.embedding_from and not args.to:
+        raise SystemExit("warpsky render: --embedding-from needs --to IMG_B")
+    _, trainer = open_for_render(args)
+    try:
+        if args.appearance:
+            apps = [photo_appearance(trainer, args, args.appearance)]
+        elif args.embedding_from:
+            if trainer.model is None:
+                raise ValueError("a baseline run has no embeddings to interpolate")
+            a, b = (photo_appearance(trainer, args, p) for p in (args.embedding_from, args.to))
+            apps = sources.interpolate(trainer, a, b, args.steps)
+        else:
+            if trainer.model is None or trainer.model.sky is None:
+                raise ValueError("this run has no sky module (a baseline or no_sky_module run): --cubemap needs one")
+            sky = sources.load_sky(args.cubemap, trainer.cfg.model.cubemap_size, args.layout)
+            apps = [sources.sky_appearance(trainer, sky)]
+        orbit_frames = args.frames or (len(apps) if len(apps) > 1 else None)
+        cams = cameras.cameras(trainer.scene, args.cameras, orbit_frames)
+        if args.view is not None:
+            if not 0 <= args.view < len(cams):
+                raise ValueError(f"--view {args.view}: --cameras {args.cameras} has {len(cams)} cameras")
+            cams = [cams[args.view]]
+        pairs = frames.pair_up(cams, apps)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"warpsky render: {exc}") from None
+    pngs = frames.render_frames(trainer, pairs, args.out, progress=not args.quiet)
+    sequence = len(apps) > 1 or args.cameras not in ("test", "train")
+    video = None
+    if sequence and len(pngs) > 1 and not args.no_video:
+        video = frames.write_mp4(Path(args.out) / "video.mp4", pngs, args.fps, progress=not args.quiet)
+    print(f"wrote {len(pngs)} frames to {args.out}" + (f" and {video}" if video else ""))
+    return 0

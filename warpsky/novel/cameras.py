@@ -1,0 +1,111 @@
+"""Camera sets to render from: the scene's test or training views, a JSON file, or an orbit.
+
+A camera is a dict: ``viewmat`` float32 [4,4] world-to-camera (OpenCV axes: x right, y down,
+z forward), ``K`` float32 [3,3] pinhole intrinsics in pixels (pixel centres at +0.5), ``width``,
+``height`` in pixels and ``name``. Scene views come at the run's training size.
+
+JSON file: a list of objects ``{"viewmat": 4x4 nested list, "K": 3x3, "width": int,
+"height": int}`` (an optional ``"name"``), in the units above.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from warpsky.data.scene import Scene
+
+#: orbit frames when neither --frames nor an interpolation sets the number.
+ORBIT_FRAMES = 60
+
+
+def scene_cameras(scene: Scene, split: str) -> list[dict]:
+    """The ``split`` ("test" or "train") views of ``scene`` as cameras (no photo is read)."""
+    ids = scene.indices(split)
+    if not ids:
+        raise ValueError(f"scene {scene.root} has no {split} photos; choose other --cameras")
+    return [{"viewmat": v.viewmat, "K": v.K, "width": v.width, "height": v.height, "name": v.name}
+            for v in (scene.views[i] for i in ids)]
+
+
+def read_cameras_json(path: str | Path) -> list[dict]:
+    """Cameras from a JSON file (module doc); ValueError naming the file and entry at fault."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"camera file {path} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"camera file {path} is not valid JSON: {exc}") from None
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"camera file {path} must hold a non-empty list of cameras")
+    cams = []
+    for k, c in enumerate(data):
+        where = f"camera file {path}, entry {k}"
+        if not isinstance(c, dict) or not {"viewmat", "K", "width", "height"} <= set(c):
+            raise ValueError(f"{where}: needs keys viewmat, K, width, height")
+        try:
+            viewmat, K = torch.tensor(c["viewmat"], dtype=torch.float32), torch.tensor(c["K"], dtype=torch.float32)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: viewmat and K must be numeric matrices ({exc})") from None
+        if viewmat.shape != (4, 4) or K.shape != (3, 3):
+            raise ValueError(f"{where}: viewmat must be 4x4 and K 3x3, got {list(viewmat.shape)} and {list(K.shape)}")
+        if not (torch.isfinite(viewmat).all() and torch.isfinite(K).all()):
+            raise ValueError(f"{where}: viewmat or K holds NaN or Inf")
+        w, h = c["width"], c["height"]
+        if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+            raise ValueError(f"{where}: width and height must be positive integers, got {w!r} and {h!r}")
+        cams.append({"viewmat": viewmat, "K": K, "width": w, "height": h, "name": str(c.get("name", f"camera_{k}"))})
+    return cams
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    """World-to-camera [4,4] (OpenCV axes) of a camera at ``eye`` [3] looking at ``target`` [3]
+    with world ``up`` [3] pointing up in the image."""
+    z = torch.nn.functional.normalize(target - eye, dim=0)
+    x = torch.nn.functional.normalize(torch.linalg.cross(-up, z), dim=0)
+    y = torch.linalg.cross(z, x)
+    rot = torch.stack([x, y, z])
+    vm = torch.eye(4, dtype=eye.dtype)
+    vm[:3, :3], vm[:3, 3] = rot, -rot @ eye
+    return vm
+
+
+def orbit_cameras(scene: Scene, frames: int) -> list[dict]:
+    """``frames`` cameras on a circle around the scene centre (median of the sparse points).
+
+    Up is minus the mean of the training cameras' image-down (y) axes; the circle lies at the
+    training cameras' mean height above the centre and median horizontal distance from it, starts
+    at the first training camera and turns once; intrinsics and size of the first training view.
+    """
+    if frames < 1:
+        raise ValueError(f"an orbit needs >= 1 frame, got {frames}")
+    train = [scene.views[i] for i in scene.indices("train")] or scene.views
+    centre = scene.points.double().median(0).values
+    up = torch.nn.functional.normalize(-torch.stack([v.viewmat[1, :3].double() for v in train]).mean(0), dim=0)
+    offsets = torch.stack([v.camera_center.double() for v in train]) - centre
+    height = (offsets @ up).mean()
+    flat = offsets - (offsets @ up)[:, None] * up
+    radius = flat.norm(dim=1).median()
+    e1 = torch.nn.functional.normalize(flat[0], dim=0)
+    e2 = torch.linalg.cross(up, e1)
+    first = train[0]
+    cams = []
+    for k in range(frames):
+        a = 2 * math.pi * k / frames
+        eye = centre + height * up + radius * (math.cos(a) * e1 + math.sin(a) * e2)
+        cams.append({"viewmat": look_at(eye, centre, up).float(), "K": first.K, "width": first.width,
+                     "height": first.height, "name": f"orbit_{k:04d}"})
+    return cams
+
+
+def cameras(scene: Scene, spec: str, frames: int | None = None) -> list[dict]:
+    """Cameras of ``--cameras spec``: "test", "train", "orbit" (``frames`` of them) or a JSON path."""
+    if spec in ("test", "train"):
+        return scene_cameras(scene, spec)
+    if spec == "orbit":
+        return orbit_cameras(scene, frames or ORBIT_FRAMES)
+    return read_cameras_json(spec)

@@ -1,0 +1,133 @@
+"""Appearance sources: a photo (of the scene or not), interpolated embeddings, an explicit sky.
+
+Photo rule (docs/rendering.md): a photo of the scene (its path, or a file of the same name and
+bytes as a scene photo) uses the scene's own label map. Any other photo must have the pixel size
+of one of the scene's photos (``resize=True`` scales it to the scene size of the closest aspect
+ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size) or a
+segmentation backend (``backend``, as in ``warpsky prepare``). It is then loaded like a training
+photo (the run's downscale / max_side).
+"""
+
+from __future__ import annotations
+
+import filecmp
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from warpsky.data.images import image_size, load_image, load_label_map, target_size
+from warpsky.models import Appearance
+from warpsky.segment.classes import split_masks
+from warpsky.skyio import linear_to_srgb, read_cubemap
+from warpsky.train.loop import Trainer
+
+
+def scene_index(trainer: Trainer, photo: str | os.PathLike) -> int | None:
+    """Index of the scene view that ``photo`` is (same resolved path, or same name and bytes), else None."""
+    path = Path(photo).resolve()
+    for v in trainer.scene.views:
+        if v.image_path.resolve() == path:
+            return v.index
+    for v in trainer.scene.views:
+        if v.image_path.name == path.name and filecmp.cmp(v.image_path, path, shallow=False):
+            return v.index
+    return None
+
+
+def _scene_size_for(trainer: Trainer, photo: Path, resize: bool) -> tuple[int, int]:
+    """The scene photo size (width, height) that ``photo`` is treated as (see the module doc)."""
+    size = image_size(photo)
+    sizes = sorted({image_size(v.image_path) for v in trainer.scene.views})
+    if size in sizes:
+        return size
+    closest = min(sizes, key=lambda s: abs(np.log(s[0] / s[1]) - np.log(size[0] / size[1])))
+    if not resize:
+        listed = ", ".join(f"{w}x{h}" for w, h in sizes[:4]) + (f" and {len(sizes) - 4} more" if len(sizes) > 4 else "")
+        raise ValueError(f"photo {photo} is {size[0]}x{size[1]} but the scene's photos are {listed}; pass --resize "
+                         f"to scale it to {closest[0]}x{closest[1]} (the closest aspect ratio) or crop it to one of those sizes")
+    return closest
+
+
+def _label_map(photo: Path, mask: str | os.PathLike | None, backend) -> np.ndarray:
+    """uint8 [H,W] label map (0 transient, 1 static, 2 sky) of ``photo`` at its own size."""
+    size = image_size(photo)
+    if mask is not None:
+        msize = image_size(mask)
+        if msize != size:
+            raise ValueError(f"label map {mask} is {msize[0]}x{msize[1]} but photo {photo} is {size[0]}x{size[1]}")
+        return load_label_map(mask)
+    if backend is None:
+        raise ValueError(f"photo {photo} is not a photo of the scene, so it has no label map in the scene's masks/: "
+                         "pass --mask LABELS.png (0 transient, 1 static, 2 sky, the photo's size) or --backend "
+                         "NAME [--backend-model PATH] to segment it as `warpsky prepare` does")
+    with Image.open(photo) as im:
+        return backend(np.asarray(im.convert("RGB")), photo.name)
+
+
+@torch.no_grad()
+def photo_appearance(trainer: Trainer, photo: str | os.PathLike, mask: str | os.PathLike | None = None,
+                     backend=None, resize: bool = False) -> Appearance | None:
+    """Appearance of ``photo`` (module doc for the rules); None for a baseline run."""
+    photo = Path(photo)
+    if not photo.is_file():
+        raise FileNotFoundError(f"photo {photo} does not exist")
+    i = scene_index(trainer, photo)
+    if i is not None:
+        v = trainer.view(i)
+        return trainer.appearance(v["image"], v["sky"], v["static"]) if trainer.model is not None else None
+    if trainer.model is None:
+        return None
+    src = _scene_size_for(trainer, photo, resize)
+    t = trainer.cfg.train
+    size = target_size(*src, t.downscale if t.downscale != 1 else None, t.max_side or None)
+    labels = _label_map(photo, mask, backend)
+    labels = np.asarray(Image.fromarray(labels).resize(size, Image.Resampling.NEAREST))
+    sky, static, _ = (torch.from_numpy(m).to(trainer.device, torch.float32) for m in split_masks(labels))
+    return trainer.appearance(load_image(photo, size).to(trainer.device), sky, static)
+
+
+@torch.no_grad()
+def interpolate(trainer: Trainer, a: Appearance, b: Appearance, steps: int) -> list[Appearance]:
+    """``steps`` appearances from ``a`` to ``b``: l_s and l_b = (1 - t) a + t b, t = k / (steps - 1)
+    (exactly ``a`` and ``b`` at the ends); the sky is the neural sky of each l_s."""
+    if steps < 2:
+        raise ValueError(f"--steps must be >= 2, got {steps}")
+    out = []
+    for k in range(steps):
+        t = k / (steps - 1)
+        out.append(trainer.model.appearance_from((1 - t) * a.l_s + t * b.l_s, (1 - t) * a.l_b + t * b.l_b))
+    return out
+
+
+def load_sky(path: str | os.PathLike, size: int, layout: str | None = None) -> torch.Tensor:
+    """An explicit sky file as the model's cubemap [6,3,size,size]: read in linear light
+    (:func:`warpsky.skyio.read_cubemap`), faces resized to ``size`` (bilinear, antialiased) when
+    they differ, then sRGB-encoded (values above 1 clip to 1), the photos' value range."""
+    cube = torch.from_numpy(read_cubemap(path, layout))
+    if cube.shape[-1] != size:
+        cube = F.interpolate(cube, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return torch.from_numpy(linear_to_srgb(cube.numpy()))
+
+
+@torch.no_grad()
+def mean_training_embeddings(trainer: Trainer) -> tuple[torch.Tensor, torch.Tensor]:
+    """(l_s [1,E], l_b [1,E]): the mean embeddings of the training photos (a neutral appearance)."""
+    apps = []
+    for i in trainer.train_ids:
+        v = trainer.view(i)
+        apps.append(trainer.appearance(v["image"], v["sky"], v["static"]))
+    return torch.cat([a.l_s for a in apps]).mean(0, keepdim=True), torch.cat([a.l_b for a in apps]).mean(0, keepdim=True)
+
+
+@torch.no_grad()
+def sky_appearance(trainer: Trainer, cubemap: torch.Tensor, base: Appearance | None = None) -> Appearance:
+    """Appearance with the explicit sky ``cubemap`` [6,3,L,L] (background and fine sky encoder input),
+    embeddings from ``base`` (a photo's) or else the training photos' mean."""
+    if trainer.model is None or trainer.model.sky is None:
+        raise ValueError("this run has no sky module (a baseline or no_sky_module run): --cubemap needs one")
+    l_s, l_b = (base.l_s, base.l_b) if base is not None else mean_training_embeddings(trainer)
+    return trainer.model.appearance_from(l_s, l_b, sky_cubemap=cubemap[None].to(trainer.device))
