@@ -26,3 +26,14 @@ def synth_scene(tmp_path_factory):
 
     cfg = SynthConfig(photos=10, size=64, seed=2, test_every=5, points=500, supersample=1)
     return generate(tmp_path_factory.mktemp("synth") / "scene", cfg)
+
+
+@pytest.fixture(scope="session")
+def render_run(synth_scene, tmp_path_factory):
+    """A tiny trained run for the render/export tests: fast preset, 32 x 24 px, 5 steps."""
+    from warpsky.train.config import preset
+    from warpsky.train.driver import train
+
+    run = tmp_path_factory.mktemp("render") / "run"
+    train(synth_scene, run, preset("fast").replace(iterations=5, max_side=32), preset="fast", progress=False)
+    return run
