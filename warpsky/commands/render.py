@@ -82,8 +82,6 @@ def run(args) -> int:
             a, b = (photo_appearance(trainer, args, p) for p in (args.embedding_from, args.to))
             apps = sources.interpolate(trainer, a, b, args.steps)
         else:
-            if trainer.model is None or trainer.model.sky is None:
-                raise ValueError("this run has no sky module (a baseline or no_sky_module run): --cubemap needs one")
             sky = sources.load_sky(args.cubemap, trainer.cfg.model.cubemap_size, args.layout)
             apps = [sources.sky_appearance(trainer, sky)]
         orbit_frames = args.frames or (len(apps) if len(apps) > 1 else None)

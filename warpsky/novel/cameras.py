@@ -74,18 +74,24 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.
     return vm
 
 
+def scene_up(scene: Scene) -> torch.Tensor:
+    """World up [3] float64 (unit): minus the mean image-down (y) axis of the training cameras."""
+    train = [scene.views[i] for i in scene.indices("train")] or scene.views
+    return torch.nn.functional.normalize(-torch.stack([v.viewmat[1, :3].double() for v in train]).mean(0), dim=0)
+
+
 def orbit_cameras(scene: Scene, frames: int) -> list[dict]:
     """``frames`` cameras on a circle around the scene centre (median of the sparse points).
 
-    Up is minus the mean of the training cameras' image-down (y) axes; the circle lies at the
-    training cameras' mean height above the centre and median horizontal distance from it, starts
-    at the first training camera and turns once; intrinsics and size of the first training view.
+    Up is :func:`scene_up`; the circle lies at the training cameras' mean height above the centre
+    and median horizontal distance from it, starts at the first training camera and turns once;
+    intrinsics and size of the first training view.
     """
     if frames < 1:
         raise ValueError(f"an orbit needs >= 1 frame, got {frames}")
     train = [scene.views[i] for i in scene.indices("train")] or scene.views
     centre = scene.points.double().median(0).values
-    up = torch.nn.functional.normalize(-torch.stack([v.viewmat[1, :3].double() for v in train]).mean(0), dim=0)
+    up = scene_up(scene)
     offsets = torch.stack([v.camera_center.double() for v in train]) - centre
     height = (offsets @ up).mean()
     flat = offsets - (offsets @ up)[:, None] * up
