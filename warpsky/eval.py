@@ -108,7 +108,8 @@ def summarize(rows: list[dict]) -> dict:
 def markdown_table(report: dict) -> str:
     """The per-photo rows and the mean of an eval report as a Markdown table."""
     fmt = lambda x, p: "n/a" if x is None else f"{x:.{p}f}"  # noqa: E731
-    lines = [f"Run `{report['run']}`, step {report['step']}, {report['protocol']} protocol, target {report['target']}, "
+    lines = [f"Run `{report['run']}`, step {report['step']}, {report['split']} split, {report['protocol']} protocol, "
+             f"target {report['target']}, "
              f"{report['gaussians']} Gaussians, trained {report['train_seconds']:.0f} s, "
              f"render {report['render_fps']:.1f} FPS on {report['device']}.", "",
              "| photo | PSNR | SSIM | LPIPS |", "|---|---|---|---|"]
@@ -121,26 +122,28 @@ def markdown_table(report: dict) -> str:
 
 
 def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = False, target: str = "auto",
-                 with_lpips: bool = True) -> dict:
-    """Evaluate the last checkpoint of ``run_dir`` on its test split; write ``eval.json`` (or
-    ``eval_half.json`` for the NeRF-W protocol) and the Markdown table beside it; return the report."""
+                 with_lpips: bool = True, split: str = "test") -> dict:
+    """Evaluate the last checkpoint of ``run_dir`` on its ``split`` ("test", or "train" to see how
+    well the training photos are fitted); write ``eval.json`` (``eval_half.json`` for the NeRF-W
+    protocol, ``eval_train*.json`` for the training split) and the Markdown table beside it;
+    return the report."""
     from warpsky.train.driver import open_run
 
     run, trainer = open_run(run_dir, device)
-    ids = trainer.scene.indices("test")
+    ids = trainer.scene.indices(split)
     if not ids:
-        raise ValueError(f"the scene of {run.root} has no test photos to evaluate")
+        raise ValueError(f"the scene of {run.root} has no {split} photos to evaluate")
     lpips, note = lpips_metric(trainer.device) if with_lpips else (None, "LPIPS not computed (--no-lpips)")
     evaluate_views(trainer, ids[:1], half, target)  # warm-up: kernel compilation is not render time
     rows = evaluate_views(trainer, ids, half, target, lpips)
     report = {
-        "run": str(run.root), "step": trainer.step, "split": "test", "protocol": "nerfw-half" if half else "full",
+        "run": str(run.root), "step": trainer.step, "split": split, "protocol": "nerfw-half" if half else "full",
         "target": rows[0]["target"], **summarize(rows), "lpips_note": note,
         "train_seconds": trainer.train_seconds, "render_fps": len(rows) / sum(r["render_seconds"] for r in rows),
         "gaussians": int(trainer.params["means"].shape[0]), "device": str(trainer.device),
         "baseline": trainer.cfg.train.baseline, "rows": rows,
     }
-    stem = "eval_half" if half else "eval"
+    stem = "eval" + ("_train" if split == "train" else "") + ("_half" if half else "")
     for name, text in ((f"{stem}.json", json.dumps(report, indent=2) + "\n"), (f"{stem}.md", markdown_table(report))):
         with atomic_target(run.root / name) as tmp:
             Path(tmp).write_text(text)

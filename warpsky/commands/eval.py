@@ -15,6 +15,8 @@ def register(subparsers) -> None:
     p.add_argument("--half", action="store_true", help="NeRF-W protocol: appearance from the left half, metrics on the right")
     p.add_argument("--target", default="auto", choices=["auto", "photo", "clean"],
                    help="score against the photo or a generated scene's truth/clean (auto: clean when present)")
+    p.add_argument("--split", default="test", choices=["test", "train"],
+                   help="photos to score (default test; train shows how well the training photos are fitted)")
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
     p.set_defaults(run=run)
 
@@ -22,6 +24,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from warpsky.eval import evaluate_run, markdown_table
 
-    report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips)
+    report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips,
+                          split=args.split)
     print(markdown_table(report), end="")
     return 0
