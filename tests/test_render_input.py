@@ -86,7 +86,7 @@ def outside_copy(opened, tmp_path, size=None):
 def test_photo_outside_the_scene_needs_a_label_map(render_run, opened, tmp_path):
     photo, _ = outside_copy(opened, tmp_path)
     fails(["render", str(render_run), "-o", str(tmp_path / "o"), "--appearance", str(photo)],
-          "new.png", "not a photo of the scene", "--mask", "--backend")
+          "new.png", "not a photo of the scene", "records no segmentation backend", "--mask", "--backend")
 
 
 def test_photo_outside_the_scene_with_its_label_map_gets_the_scene_photos_appearance(opened, tmp_path):
@@ -161,3 +161,36 @@ def test_interpolation_steps_and_cameras_must_match(render_run, opened, tmp_path
     a, b = (str(opened.scene.views[i].image_path) for i in (0, 1))
     fails(["render", str(render_run), "-o", str(tmp_path / "o"), "--embedding-from", a, "--to", b, "--steps", "5",
            "--cameras", "train"], "cameras and 5 appearances", "--view")
+
+
+def test_scene_backend_comes_from_prepare_json(tmp_path):
+    from _scenes import DEEPLAB, need
+
+    from warpsky.novel.sources import scene_backend
+
+    assert scene_backend(tmp_path) is None  # no prepare.json (a generated scene)
+    spec = {"backend": "masks", "model": str(tmp_path), "classes": "default"}
+    (tmp_path / "prepare.json").write_text(json.dumps({"segmentation": spec}))
+    assert scene_backend(tmp_path) is None  # the masks backend knows only the scene's photos
+    spec = {"backend": "deeplab-ade20k", "model": str(tmp_path / "absent.tflite"), "classes": "default"}
+    (tmp_path / "prepare.json").write_text(json.dumps({"segmentation": spec}))
+    with pytest.raises(ValueError, match=r"prepare.json records the deeplab-ade20k backend.*absent.tflite.*--mask"):
+        scene_backend(tmp_path)
+    spec["model"] = str(need(DEEPLAB))
+    (tmp_path / "prepare.json").write_text(json.dumps({"segmentation": spec}))
+    assert scene_backend(tmp_path).model_path == DEEPLAB
+
+
+def test_photo_outside_the_scene_is_segmented_by_the_given_backend(opened, tmp_path):
+    from _scenes import DEEPLAB, need
+
+    from warpsky.segment.backends import make_backend
+    from warpsky.segment.classes import save_label_map
+
+    backend = make_backend("deeplab-ade20k", model=need(DEEPLAB))
+    photo, _ = outside_copy(opened, tmp_path)
+    save_label_map(tmp_path / "segmented.png", backend(np.asarray(Image.open(photo).convert("RGB")), photo.name))
+    by_backend = photo_appearance(opened, photo, backend=backend)
+    by_mask = photo_appearance(opened, photo, mask=tmp_path / "segmented.png")
+    torch.testing.assert_close(by_backend.l_s, by_mask.l_s, rtol=0, atol=0)
+    torch.testing.assert_close(by_backend.l_b, by_mask.l_b, rtol=0, atol=0)

@@ -48,7 +48,9 @@ def run(args) -> int:
         split = [ln.strip() for ln in Path(args.test_list).read_text().splitlines() if ln.strip()]
     else:
         split = args.test_every
-    summary = prepare_scene(args.photos, args.out, backend, split=split, overwrite=args.force,
+    model = str(Path(args.model).resolve()) if args.model and Path(args.model).exists() else args.model
+    segmentation = {"backend": args.backend, "model": model, "classes": args.classes}
+    summary = prepare_scene(args.photos, args.out, backend, split=split, overwrite=args.force, segmentation=segmentation,
                             sfm_options={"max_image_size": args.max_image_size, "matcher": args.matcher,
                                          "vocab_tree": args.vocab_tree})
     share = summary["pixel_share"]

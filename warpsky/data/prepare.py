@@ -44,11 +44,15 @@ def prepare_scene(
     split: str | os.PathLike | int | list[str] = 8,
     overwrite: bool = False,
     sfm_options: dict | None = None,
+    segmentation: dict | None = None,
 ) -> dict:
     """Write the scene folder ``out_dir`` from ``input_dir``; returns the summary dict.
 
     ``backend``: a pseudo-mask backend (see :func:`warpsky.segment.backends.make_backend`).
     ``split``: a NeRF-W tsv, k (every k-th photo is test) or a list of test names.
+    ``segmentation``: how ``backend`` was made (``{"backend", "model", "classes"}``, as for
+    :func:`warpsky.segment.backends.make_backend`), recorded in prepare.json so that
+    ``warpsky render`` can segment a new photo the same way.
     """
     input_dir, out_dir = Path(input_dir).resolve(), Path(out_dir).resolve()
     if not input_dir.is_dir():
@@ -58,7 +62,7 @@ def prepare_scene(
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise FileExistsError(f"{out_dir} exists and is not empty; pass --force to replace it")
 
-    summary: dict = {"input": str(input_dir)}
+    summary: dict = {"input": str(input_dir), **({"segmentation": segmentation} if segmentation else {})}
     with atomic_dir(out_dir) as tmp:
         model_dir = find_model(input_dir)
         image_dir = input_dir / "images" if (input_dir / "images").is_dir() else input_dir

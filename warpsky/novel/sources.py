@@ -3,14 +3,16 @@
 Photo rule (docs/rendering.md): a photo of the scene (its path, or a file of the same name and
 bytes as a scene photo) uses the scene's own label map. Any other photo must have the pixel size
 of one of the scene's photos (``resize=True`` scales it to the scene size of the closest aspect
-ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size) or a
-segmentation backend (``backend``, as in ``warpsky prepare``). It is then loaded like a training
-photo (the run's downscale / max_side).
+ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size), a
+segmentation backend (``backend``, as in ``warpsky prepare``), or else the backend that the
+scene's prepare.json records (:func:`scene_backend`). It is then loaded like a training photo
+(the run's downscale / max_side).
 """
 
 from __future__ import annotations
 
 import filecmp
+import json
 import os
 from pathlib import Path
 
@@ -21,7 +23,7 @@ from PIL import Image
 
 from warpsky.data.images import image_size, load_image, load_label_map, target_size
 from warpsky.models import Appearance
-from warpsky.segment.classes import split_masks
+from warpsky.segment.classes import ClassSets, split_masks
 from warpsky.skyio import linear_to_srgb, read_cubemap
 from warpsky.train.loop import Trainer
 
@@ -52,7 +54,24 @@ def _scene_size_for(trainer: Trainer, photo: Path, resize: bool) -> tuple[int, i
     return closest
 
 
-def _label_map(photo: Path, mask: str | os.PathLike | None, backend) -> np.ndarray:
+def scene_backend(scene_root: str | os.PathLike):
+    """The pseudo-mask backend that ``scene_root/prepare.json`` records (``warpsky prepare``), or
+    None when it records none or the ``masks`` backend (which knows only the scene's own photos).
+    ValueError naming the file when the recorded backend cannot be built here."""
+    from warpsky.segment.backends import make_backend
+
+    path = Path(scene_root) / "prepare.json"
+    spec = json.loads(path.read_text()).get("segmentation") if path.is_file() else None
+    if not spec or spec["backend"] == "masks":
+        return None
+    try:
+        return make_backend(spec["backend"], ClassSets.parse(spec["classes"]), model=spec["model"])
+    except (ImportError, OSError, ValueError) as exc:
+        raise ValueError(f"{path} records the {spec['backend']} backend, which cannot run here ({exc}); pass "
+                         "--mask LABELS.png or --backend NAME [--backend-model PATH]") from None
+
+
+def _label_map(photo: Path, mask: str | os.PathLike | None, backend, scene_root: Path) -> np.ndarray:
     """uint8 [H,W] label map (0 transient, 1 static, 2 sky) of ``photo`` at its own size."""
     size = image_size(photo)
     if mask is not None:
@@ -60,10 +79,12 @@ def _label_map(photo: Path, mask: str | os.PathLike | None, backend) -> np.ndarr
         if msize != size:
             raise ValueError(f"label map {mask} is {msize[0]}x{msize[1]} but photo {photo} is {size[0]}x{size[1]}")
         return load_label_map(mask)
+    backend = backend or scene_backend(scene_root)
     if backend is None:
-        raise ValueError(f"photo {photo} is not a photo of the scene, so it has no label map in the scene's masks/: "
-                         "pass --mask LABELS.png (0 transient, 1 static, 2 sky, the photo's size) or --backend "
-                         "NAME [--backend-model PATH] to segment it as `warpsky prepare` does")
+        raise ValueError(f"photo {photo} is not a photo of the scene, so it has no label map in the scene's masks/, "
+                         f"and {scene_root / 'prepare.json'} records no segmentation backend: pass --mask LABELS.png "
+                         "(0 transient, 1 static, 2 sky, the photo's size) or --backend NAME [--backend-model PATH] "
+                         "to segment it as `warpsky prepare` does")
     with Image.open(photo) as im:
         return backend(np.asarray(im.convert("RGB")), photo.name)
 
@@ -84,7 +105,7 @@ def photo_appearance(trainer: Trainer, photo: str | os.PathLike, mask: str | os.
     src = _scene_size_for(trainer, photo, resize)
     t = trainer.cfg.train
     size = target_size(*src, t.downscale if t.downscale != 1 else None, t.max_side or None)
-    labels = _label_map(photo, mask, backend)
+    labels = _label_map(photo, mask, backend, Path(trainer.scene.root))
     labels = np.asarray(Image.fromarray(labels).resize(size, Image.Resampling.NEAREST))
     sky, static, _ = (torch.from_numpy(m).to(trainer.device, torch.float32) for m in split_masks(labels))
     return trainer.appearance(load_image(photo, size).to(trainer.device), sky, static)
