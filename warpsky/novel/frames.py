@@ -30,16 +30,16 @@ def pair_up(cams: list[dict], apps: list) -> list[tuple[dict, object]]:
 @torch.no_grad()
 def render_frames(trainer: Trainer, frames: list[tuple[dict, Appearance | None]], out: str | os.PathLike,
                   progress: bool = True) -> list[Path]:
-    """Render each (camera, appearance) to ``out/frame_NNNN.png`` (atomic writes); the appearance is
-    baked once per distinct object. Returns the paths in frame order."""
+    """Render each (camera, appearance) to ``out/frame_NNNN.png`` (atomic writes); an appearance
+    is baked again only when it is not the previous frame's. Returns the paths in frame order."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    baked, paths = {}, []
+    paths, previous, baked = [], object(), None
     for k, (cam, app) in enumerate(tqdm(frames, desc="rendering", unit="frame", disable=not progress)):
-        if id(app) not in baked:
-            baked = {id(app): bake(trainer, app)}  # frames of one appearance come together or one by one
+        if app is not previous:
+            previous, baked = app, bake(trainer, app)
         view = {key: cam[key].to(trainer.device) if torch.is_tensor(cam[key]) else cam[key] for key in cam}
-        image, _ = baked[id(app)].render(view)
+        image, _ = baked.render(view)
         paths.append(save_png(out / f"frame_{k:04d}.png", image.clamp(0, 1)))
     return paths
 
