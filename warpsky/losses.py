@@ -112,7 +112,8 @@ def sky_aware_loss(
     ``transient_mask`` marks pixels to ignore (people, cars: neither sky nor static); ``alpha`` is
     the accumulated Gaussian opacity [H, W, 1]; ``implicit_cubemap`` is T_sky [6, C, L, L], None
     without one (then no TV). ``sky_module=False`` (Gaussians model the sky) drops L_o.
-    Switched-off terms are absent from the dict.
+    Switched-off terms are absent from the dict. The inputs that only switched-off terms read may
+    be None (the plain baseline has no masks and no embeddings).
     """
     cfg = config or LossConfig()
     keep = 1.0 - _mask(transient_mask, pred, "transient_mask") if cfg.pseudo_masks else torch.ones_like(pred[..., :1])
