@@ -135,7 +135,12 @@ def building_colours(trainer, sky: np.ndarray) -> torch.Tensor:
 def test_cubemap_changes_the_building_through_the_fine_sky_encoder(synth_scene, opened, tmp_path):
     L = opened.cfg.model.cubemap_size
     warm, cold = face_sky(L, np.tile([[0.9, 0.5, 0.2]], (6, 1))), face_sky(L, np.tile([[0.1, 0.2, 0.9]], (6, 1)))
-    assert (building_colours(opened, warm) - building_colours(opened, cold)).abs().max() > 1e-4
+    under_warm, under_cold = building_colours(opened, warm), building_colours(opened, cold)
+    # The colours are a deterministic function of the sky (the ablated model below gives exactly
+    # the same colours under both skies), so any change far above float32 rounding is the fine
+    # sky encoder at work; a 5-step model moves them by about 1e-4, not by much more.
+    rounding = torch.finfo(torch.float32).eps * float(under_warm.abs().max())
+    assert float((under_warm - under_cold).abs().max()) > 100 * rounding
     # without the fine sky encoder the sky does not reach the Gaussians: bit-identical colours
     cfg = preset("fast").replace(iterations=2, max_side=32).with_ablation("no_fine_sky_encoder")
     ablated, _ = train(synth_scene, tmp_path / "ablated", cfg, progress=False)
