@@ -13,19 +13,23 @@ from .atomic import atomic_target
 
 
 def to_uint8(img: torch.Tensor | np.ndarray) -> np.ndarray:
-    """[H,W,3] or [H,W] float in [0,1] (clipped) -> uint8 array, rounded."""
+    """[H,W,3] or [H,W] float in [0,1] (clipped) -> uint8 array, rounded; uint8 passes as is."""
     if isinstance(img, torch.Tensor):
-        img = img.detach().float().cpu().numpy()
-    return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        img = img.detach().cpu().numpy()
+    img = np.asarray(img)
+    if img.dtype == np.uint8:
+        return img
+    return (np.clip(img.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def save_png(path: str | os.PathLike, img: torch.Tensor | np.ndarray) -> Path:
-    """Write ``img`` ([H,W,3] or [H,W], float in [0,1]) to ``path`` as PNG; a reader never sees
-    a half-written file."""
+def save_png(path: str | os.PathLike, img: torch.Tensor | np.ndarray | Image.Image) -> Path:
+    """Write ``img`` (a PIL image, uint8 [H,W(,3)], or float [H,W(,3)] in [0,1]) to ``path`` as
+    PNG; a reader never sees a half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    image = img if isinstance(img, Image.Image) else Image.fromarray(to_uint8(img))
     with atomic_target(path) as tmp:
-        Image.fromarray(to_uint8(img)).save(tmp, format="PNG")
+        image.save(tmp, format="PNG", optimize=True)
     return path
 
 

@@ -147,7 +147,7 @@ def undistort(sparse_dir: str | os.PathLike, image_dir: str | os.PathLike, out_d
     missing = [img.name for img in rec.images.values() if not (image_dir / img.name).is_file()]
     if missing:
         raise ColmapModelError(f"{len(missing)} photos of the model in {sparse_dir} are not in {image_dir}: {missing[:5]}")
-    from .io import atomic_dir
+    from ..atomic import atomic_dir
 
     with atomic_dir(out_dir) as tmp:
         pycolmap.undistort_images(str(tmp), str(sparse_dir), str(image_dir), output_type="COLMAP")

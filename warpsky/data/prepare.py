@@ -21,7 +21,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from . import colmap
-from .io import atomic_dir, write_text
+from ..atomic import atomic_dir, write_text
 from .scene import mask_name
 from .split import check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
 

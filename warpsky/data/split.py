@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .io import write_text
+from ..atomic import write_text
 
 SPLITS = ("train", "test")
 

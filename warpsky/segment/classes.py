@@ -135,8 +135,8 @@ def save_label_map(path, label_map: np.ndarray) -> None:
     """Write a uint8 [H,W] pseudo-mask label map as a palette PNG (atomically)."""
     from PIL import Image
 
-    from ..data.io import write_png
+    from ..images import save_png
 
     im = Image.fromarray(np.asarray(label_map, dtype=np.uint8), mode="P")
     im.putpalette([c for rgb in PALETTE for c in rgb])
-    write_png(path, im)
+    save_png(path, im)

@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 from PIL import Image, ImageDraw
 
-from ..data.io import write_png
+from ..images import save_png
 from .classes import colorize
 
 
@@ -62,4 +62,4 @@ def contact_sheet(
             sheet.paste(t, (x, y + cap))
             x += t.width + pad
     draw.text((pad, sheet.height - cap - pad // 2), footer, fill=(0, 0, 0))
-    write_png(path, sheet)
+    save_png(path, sheet)

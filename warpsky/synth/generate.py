@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..data.io import atomic_dir
+from ..atomic import atomic_dir
 from ..data.prepare import CONTACT_SHEET_PHOTOS
 from ..data.split import split_every_k, write_nerfw_tsv
 from ..segment.classes import SKY, STATIC, TRANSIENT, save_label_map
@@ -288,7 +288,8 @@ def _u8(image: torch.Tensor) -> np.ndarray:
 
 
 def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
-    from ..data.io import write_png, write_text
+    from ..atomic import write_text
+    from ..images import save_png
 
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--force) to replace it")
@@ -309,11 +310,11 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
             occ = sample_transients(rng, cam["viewmat"], cam["K"], cam["width"], cam["height"], n_occ)
             out = render_view(cam, app, occ, cfg.supersample)
             name = cam["name"]
-            write_png(tmp / "images" / name, out["photo"].numpy())
+            save_png(tmp / "images" / name, out["photo"].numpy())
             save_label_map(tmp / "masks" / name, out["labels"].numpy())
-            write_png(tmp / "truth" / "clean" / name, out["clean"].numpy())
-            write_png(tmp / "truth" / "reference" / name, out["reference"].numpy())
-            write_png(tmp / "truth" / "sky" / name, out["sky"].numpy().astype(np.uint8) * 255)
+            save_png(tmp / "truth" / "clean" / name, out["clean"].numpy())
+            save_png(tmp / "truth" / "reference" / name, out["reference"].numpy())
+            save_png(tmp / "truth" / "sky" / name, out["sky"].numpy().astype(np.uint8) * 255)
             (tmp / "truth" / "depth").mkdir(parents=True, exist_ok=True)
             np.save(tmp / "truth" / "depth" / f"{Path(name).stem}.npy", out["depth"].numpy().astype(np.float32))
             depths.append(out["depth"].numpy())
