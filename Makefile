@@ -14,11 +14,18 @@ $(STAMP): pyproject.toml constraints-ci.txt
 	$(PY) -m pip install -q -c constraints-ci.txt -e ".[test]"
 	touch $(STAMP)
 
+# The main job on the built-in scene: generate a small in-the-wild scene (with its truth), train
+# the sky-aware model on it (CPU-sized), evaluate it on the held-out views, render an orbit.
+DEMO := demo-out
 demo: $(STAMP)
-	$(VENV)/bin/warpsky demo -o demo-out
+	$(VENV)/bin/warpsky generate $(DEMO)/scene --photos 24 --size 96 --force
+	rm -rf $(DEMO)/run
+	$(VENV)/bin/warpsky train $(DEMO)/scene -o $(DEMO)/run --preset fast --iterations 300
+	$(VENV)/bin/warpsky eval $(DEMO)/run
+	$(VENV)/bin/warpsky render $(DEMO)/run -o $(DEMO)/orbit --appearance $(DEMO)/scene/images/photo_001.png --cameras orbit --frames 24
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q
 
 clean:
-	rm -rf $(VENV) demo-out
+	rm -rf $(VENV) $(DEMO)
