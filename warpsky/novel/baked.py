@@ -23,7 +23,8 @@ class Baked:
 
     means [N,3] world units, quats [N,4] (w,x,y,z), scales [N,3] linear, opacities [N] in [0,1],
     sh [N,K,3] baked SH (K = (sh_degree+1)^2), sky [6,3,L,L] the explicit sky cubemap (the photos'
-    values in [0,1]) or None (no sky module: black background).
+    values in [0,1]) or None (no sky module: black background); near_plane in world units (the
+    trainer's, which follows the scene's scale).
     """
 
     means: torch.Tensor
@@ -33,13 +34,14 @@ class Baked:
     sh: torch.Tensor
     sh_degree: int
     sky: torch.Tensor | None
+    near_plane: float = 0.01
 
     def render(self, view: dict, sky: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """(image [H,W,3], alpha [H,W,1]) of ``view`` (``viewmat`` [4,4], ``K`` [3,3], ``width``,
         ``height``); ``sky=False`` or no sky: the premultiplied Gaussian colour over black."""
         w, h = int(view["width"]), int(view["height"])
         rgb, alpha, _ = rasterize(self.means, self.quats, self.scales, self.opacities, self.sh, view["viewmat"],
-                                  view["K"], w, h, sh_degree=self.sh_degree, validate=False)
+                                  view["K"], w, h, sh_degree=self.sh_degree, near_plane=self.near_plane, validate=False)
         if not sky or self.sky is None:
             return rgb, alpha
         rays = pixel_ray_directions(view["viewmat"], view["K"], w, h)
@@ -56,4 +58,5 @@ def bake(trainer: Trainer, appearance: Appearance | None) -> Baked:
         sh = trainer.model.bake_colors(sh, p.get("features"), appearance)
     sky = appearance.sky_cubemap[0].float() if appearance is not None and appearance.sky_cubemap is not None else None
     return Baked(means=p["means"].detach(), quats=p["quats"].detach(), scales=p["scales"].detach().exp(),
-                 opacities=torch.sigmoid(p["opacities"].detach()), sh=sh.detach().contiguous(), sh_degree=d, sky=sky)
+                 opacities=torch.sigmoid(p["opacities"].detach()), sh=sh.detach().contiguous(), sh_degree=d, sky=sky,
+                 near_plane=trainer.near_plane)

@@ -16,6 +16,7 @@ appearance, no sky (black background) and no masks (every pixel supervises).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import torch
@@ -28,6 +29,7 @@ from warpsky.strategy import DefaultStrategy
 
 from .config import RunConfig
 from .gaussians import exponential_lr, init_gaussians, make_optimizers, scene_extent, sh_coefficients
+from .guard import StepGuard, TrainingDiverged
 
 
 def baseline_config(cfg: RunConfig) -> RunConfig:
@@ -43,6 +45,10 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = N
     err = (pred.detach() - target).square().mean(-1)
     mse = err[mask.bool()].mean() if mask is not None else err.mean()
     return float(-10.0 * torch.log10(mse.clamp_min(1e-10)))
+
+
+#: near plane of the training renders, as a fraction of the scene extent.
+NEAR_PER_EXTENT = 1e-3
 
 
 class Trainer:
@@ -68,6 +74,9 @@ class Trainer:
         torch.manual_seed(t.seed)  # network initialisation
         self.model = None if t.baseline else SkyAwareModel(cfg.model).to(self.device)
         self.extent = scene_extent(torch.stack([scene.views[i].camera_center for i in self.train_ids]))
+        # COLMAP worlds have no fixed unit: the near plane follows the scene (0.01 for an extent
+        # of 10, as in 3DGS's usual setting), or a world scaled by 1e-3 would be culled whole.
+        self.near_plane = NEAR_PER_EXTENT * self.extent
         points = scene.points.to(self.device)
         features = self.model.init_features(points) if self.model is not None else None
         self.params = init_gaussians(points, scene.colors, t.sh_degree, t.init_opacity, features)
@@ -85,6 +94,8 @@ class Trainer:
         self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
         self.background = torch.zeros(3, device=self.device)
         self._views: dict[int, dict] = {}
+        self.guard = StepGuard()
+        self._last_good: dict | None = None  # in-memory snapshot the guard rolls back to
 
     # ------------------------------------------------------------------ pieces
 
@@ -144,7 +155,7 @@ class Trainer:
         w, h = view["width"], view["height"]
         rgb, alpha, meta = rasterize(
             p["means"], p["quats"], p["scales"].exp(), torch.sigmoid(p["opacities"]), colors, view["viewmat"], view["K"],
-            w, h, sh_degree=d, absgrad=self.strategy.absgrad, validate=False,
+            w, h, sh_degree=d, near_plane=self.near_plane, absgrad=self.strategy.absgrad, validate=False,
         )
         if self.has_sky:
             rays = pixel_ray_directions(view["viewmat"], view["K"], w, h, jitter=jitter, generator=self.generator)
@@ -157,7 +168,10 @@ class Trainer:
 
     def train_step(self) -> dict[str, float]:
         """One optimisation step on one training photo. Returns the loss terms, ``psnr`` [dB] on
-        the supervised pixels, ``gaussians`` and the strategy's counts."""
+        the supervised pixels, ``gaussians``, the strategy's counts and ``skipped`` (1 when the
+        guard found a non-finite loss or gradient and no parameter moved). After repeated
+        failures the guard restores the last good in-memory snapshot (row ``rolled_back``: 1;
+        ``self.step`` goes back with it); see warpsky.train.guard."""
         i = self.train_ids[int(torch.randint(len(self.train_ids), (1,), generator=self.view_generator))]
         v = self.view(i)
         app = self.appearance(v["image"], v["sky"], v["static"]) if self.model is not None else None
@@ -171,17 +185,35 @@ class Trainer:
         info.update(width=v["width"], height=v["height"])
         self.strategy.step_pre_backward(self.params, self.optimizers, self.strategy_state, self.step, info)
         terms["total"].backward()
-        for name, lr in self.gaussian_lrs(self.step).items():
-            self.optimizers[name].param_groups[0]["lr"] = lr
-        for opt in [*self.optimizers.values(), *([self.model_optimizer] if self.model_optimizer else [])]:
-            opt.step()
-            opt.zero_grad(set_to_none=True)
-        counts = self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, self.step, info,
-                                                  generator=self.generator)
+        named = [*self.params.items(), *(self.model.named_parameters() if self.model is not None else [])]
+        verdict = self.guard.check(self.step, terms["total"], named)
+        counts = {}
+        if verdict.action == "ok":
+            if verdict.snapshot:
+                self._last_good = copy.deepcopy(self.state_dict())
+            for name, lr in self.gaussian_lrs(self.step).items():
+                self.optimizers[name].param_groups[0]["lr"] = lr
+            for opt in [*self.optimizers.values(), *([self.model_optimizer] if self.model_optimizer else [])]:
+                opt.step()
+                opt.zero_grad(set_to_none=True)
+            counts = self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, self.step, info,
+                                                      generator=self.generator)
+            if self.params["means"].shape[0] == 0:
+                raise TrainingDiverged(f"step {self.step}: every Gaussian was pruned; check the scene's masks and "
+                                       "the densification settings")
+        elif verdict.action == "rollback" and self._last_good is not None:
+            failed_at, guard_state = self.step, self.guard.state_dict()
+            self.load_state_dict(self._last_good)
+            self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
+            # draw past the photos that led here, so the replay does not take the same path
+            torch.randint(len(self.train_ids), (failed_at - self.step + 1,), generator=self.view_generator)
+            return {**{k: float(val.detach()) for k, val in terms.items()}, "psnr": float("nan"),
+                    "gaussians": self.params["means"].shape[0], "rolled_back": 1}
         self.step += 1
         keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
         row = {k: float(val.detach()) for k, val in terms.items()}
-        row.update(psnr=psnr(out["image"], v["image"], keep), gaussians=self.params["means"].shape[0], **counts)
+        row.update(psnr=psnr(out["image"], v["image"], keep), gaussians=self.params["means"].shape[0],
+                   skipped=int(verdict.action != "ok"), **counts)
         return row
 
     # ------------------------------------------------------------------ state
@@ -199,6 +231,7 @@ class Trainer:
             "strategy": self.strategy_state,
             "rng": {"view": self.view_generator.get_state(), "device": self.generator.get_state(),
                     "torch": torch.get_rng_state()},
+            "guard": self.guard.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -215,3 +248,4 @@ class Trainer:
         self.view_generator.set_state(state["rng"]["view"].cpu())
         self.generator.set_state(state["rng"]["device"].cpu())
         torch.set_rng_state(state["rng"]["torch"].cpu())
+        self.guard.load_state_dict(state["guard"])

@@ -1,0 +1,81 @@
+"""Stability at the extremes of training: scaled scenes, near-black, blown-out and all-sky
+photos, and a non-finite gradient, at small size. Training must neither produce NaN nor stall
+silently."""
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from warpsky.eval import evaluate_views, summarize
+from warpsky.train.config import preset
+from warpsky.train.driver import open_scene
+from warpsky.train.loop import Trainer
+
+STEPS = 60
+
+
+def scaled(scene, s: float):
+    """The same scene with the world scaled by ``s`` (points and camera centres)."""
+    views = []
+    for v in scene.views:
+        vm = v.viewmat.clone()
+        vm[:3, 3] *= s
+        views.append(dataclasses.replace(v, viewmat=vm))
+    scene.views, scene.points = views, scene.points * s
+    return scene
+
+
+def run(scene, cfg, steps=STEPS):
+    trainer = Trainer(scene, cfg)
+    rows = [trainer.train_step() for _ in range(steps)]
+    for name, p in trainer.params.items():
+        assert bool(torch.isfinite(p).all()), f"{name} is not finite"
+    return trainer, rows
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_scaled_scene_trains_like_the_original(synth_scene, scale):
+    cfg = preset("fast")
+    _, base = run(open_scene(synth_scene, cfg), cfg)
+    trainer, rows = run(scaled(open_scene(synth_scene, cfg), scale), cfg)
+    assert all(r["skipped"] == 0 for r in rows)
+    psnr_base = np.mean([r["psnr"] for r in base[-20:]])
+    psnr = np.mean([r["psnr"] for r in rows[-20:]])
+    assert abs(psnr - psnr_base) < 1.0, (psnr, psnr_base)
+    assert np.isfinite(summarize(evaluate_views(trainer, trainer.scene.indices("test")))["psnr"])
+
+
+def test_black_white_and_all_sky_photos(synth_scene, tmp_path):
+    root = tmp_path / "scene"
+    shutil.copytree(synth_scene, root)
+    names = sorted(p.name for p in (root / "images").iterdir())
+    for name, value in ((names[1], 0), (names[2], 255)):  # near-black and blown-out photos
+        img = np.asarray(Image.open(root / "images" / name))
+        Image.fromarray(np.full_like(img, value)).save(root / "images" / name)
+    masks = Image.open(root / "masks" / names[3])  # a photo that is all sky
+    sky = Image.fromarray(np.full_like(np.asarray(masks), 2), mode="P")
+    sky.putpalette(masks.getpalette())
+    sky.save(root / "masks" / names[3])
+    cfg = preset("fast")
+    trainer, rows = run(open_scene(root, cfg), cfg, steps=80)
+    assert all(np.isfinite(r["total"]) for r in rows), [r["total"] for r in rows]
+    assert trainer.guard.events == []
+
+
+def test_non_finite_gradient_is_skipped_not_applied(synth_scene):
+    cfg = preset("fast")
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    trainer.train_step()
+    before = {k: p.detach().clone() for k, p in trainer.params.items()}
+    hook = trainer.params["opacities"].register_hook(lambda g: g * float("nan"))
+    row = trainer.train_step()
+    hook.remove()
+    assert row["skipped"] == 1 and trainer.step == 2
+    for k, p in trainer.params.items():
+        assert torch.equal(p.detach(), before[k]), k
+    assert trainer.guard.events == [{"step": 1, "event": "skip", "non_finite": "opacities"}]
+    assert trainer.train_step()["skipped"] == 0
