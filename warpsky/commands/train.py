@@ -25,6 +25,13 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, help="random seed (overrides the preset)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    auto = p.add_argument_group("fitting the model to the scene (new runs; see docs/tradeoffs.md)")
+    auto.add_argument("--no-auto", action="store_true", help="take the preset as it is, without looking at the scene")
+    auto.add_argument("--sky", choices=["on", "off"], help="override the choice of the sky module")
+    auto.add_argument("--appearance-model", choices=["on", "off"], help="override the choice of appearance modelling")
+    auto.add_argument("--sh-degree", type=int, help="override the SH degree")
+    auto.add_argument("--cubemap-size", type=int, help="override the cubemap side (texels)")
+    auto.add_argument("--cap-max", type=int, help="override the cap on the number of Gaussians")
     p.set_defaults(run=run)
 
 
@@ -42,6 +49,15 @@ def run(args) -> int:
         cfg = cfg.replace(**changes)
         if args.baseline:
             cfg = baseline_config(cfg)
+        elif not args.no_auto:
+            from warpsky.train.auto import fit_to_scene
+            from warpsky.train.driver import open_scene
+
+            onoff = {"on": True, "off": False, None: None}
+            cfg, account = fit_to_scene(cfg, open_scene(args.scene, cfg), {
+                "sky_module": onoff[args.sky], "appearance": onoff[args.appearance_model], "sh_degree": args.sh_degree,
+                "cubemap_size": args.cubemap_size, "cap_max": args.cap_max})
+            print(account)
     trainer, interrupted = train(args.scene, args.out, cfg, preset=args.preset, device=args.device, resume=args.resume,
                                  iterations=args.iterations, progress=not args.quiet)
     state = "interrupted" if interrupted else "finished"
