@@ -7,7 +7,7 @@ import torch
 import warpsky
 from warpsky import reference
 
-from scenes import Scene
+from gaussian_scenes import Scene
 
 
 def render_both(scene: Scene, seed: int = 123):

@@ -3,7 +3,7 @@ import time
 import numpy as np
 import pytest
 
-from _scenes import STATUE, need, write_tiny_model
+from shared_data import STATUE, need, write_tiny_model
 from warpsky.data import colmap
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from _scenes import DEEPLAB, SACRE_COEUR, STATUE, need
+from shared_data import DEEPLAB, SACRE_COEUR, STATUE, need
 from warpsky.data.colmap import read_model
 from warpsky.data.prepare import prepare_scene
 from warpsky.data.scene import Scene

@@ -3,7 +3,7 @@ import pytest
 import torch
 from PIL import Image
 
-from _scenes import write_tiny_scene
+from shared_data import write_tiny_scene
 from warpsky.data import scene as scene_mod
 from warpsky.data.colmap import DistortedCameraError
 from warpsky.data.scene import Scene, SceneError
@@ -70,7 +70,7 @@ def test_label_map_of_another_size_is_refused(tmp_path):
 
 
 def test_distorted_scene_needs_cache(tmp_path):
-    from _scenes import write_tiny_model
+    from shared_data import write_tiny_model
 
     write_tiny_scene(tmp_path)
     write_tiny_model(tmp_path / "sparse" / "0", model="SIMPLE_RADIAL", params=(50.0, 20.0, 15.0, -0.2))

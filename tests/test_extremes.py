@@ -9,7 +9,7 @@ import torch
 import warpsky
 
 from compare import assert_forward_close, assert_grads_close, render_both
-from scenes import Scene, random_scene
+from gaussian_scenes import Scene, random_scene
 
 
 def on_axis(device, z=4.0, scale=0.1, opacity=0.8, n=1, width=9, height=9, f=20.0, depth_step=0.0, seed=0):

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from compare import assert_forward_close, assert_grads_close, render_both
-from scenes import random_scene
+from gaussian_scenes import random_scene
 
 
 @pytest.mark.parametrize("sh_degree", [None, 0, 1, 2, 3])

@@ -7,7 +7,7 @@ import torch
 
 from warpsky import reference
 
-from scenes import random_scene
+from gaussian_scenes import random_scene
 
 
 @pytest.mark.parametrize("sh_degree", [None, 3])

@@ -164,7 +164,7 @@ def test_interpolation_steps_and_cameras_must_match(render_run, opened, tmp_path
 
 
 def test_scene_backend_comes_from_prepare_json(tmp_path):
-    from _scenes import DEEPLAB, need
+    from shared_data import DEEPLAB, need
 
     from warpsky.novel.sources import scene_backend
 
@@ -182,7 +182,7 @@ def test_scene_backend_comes_from_prepare_json(tmp_path):
 
 
 def test_photo_outside_the_scene_is_segmented_by_the_given_backend(opened, tmp_path):
-    from _scenes import DEEPLAB, need
+    from shared_data import DEEPLAB, need
 
     from warpsky.segment.backends import make_backend
     from warpsky.segment.classes import save_label_map

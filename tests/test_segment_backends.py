@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from _scenes import DEEPLAB, STATUE, need
+from shared_data import DEEPLAB, STATUE, need
 from warpsky.segment.backends import BACKENDS, MaskFolder, find_deeplab_model, make_backend
 from warpsky.segment.classes import ADE20K_NAMES, SKY, STATIC, TRANSIENT, ClassSets
 

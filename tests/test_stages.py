@@ -7,7 +7,7 @@ import torch
 from warpsky import reference
 from warpsky.ops import bin_gaussians, eval_sh, project_gaussians
 
-from scenes import random_scene
+from gaussian_scenes import random_scene
 
 
 def _projection_loss(cot, means, quats, scales, opacities, scene, fn):

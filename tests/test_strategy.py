@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 import warpsky
-from scenes import random_scene
+from gaussian_scenes import random_scene
 from warpsky.strategy import DefaultStrategy
 
 W, H = 32, 24

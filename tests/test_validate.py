@@ -5,7 +5,7 @@ import torch
 
 import warpsky
 
-from scenes import random_scene
+from gaussian_scenes import random_scene
 
 
 def args(**over):

@@ -1,4 +1,4 @@
-"""Small random scenes for the kernel tests, in float32 on a chosen device."""
+"""Small random Gaussian scenes for the kernel tests, in float32 on a chosen device."""
 
 from __future__ import annotations
 
