@@ -74,14 +74,15 @@ def test_train_fits_the_preset_to_the_scene_and_obeys_overrides(tmp_path, capsys
     from warpsky import cli
 
     scene = generate(tmp_path / "close", SynthConfig(photos=8, size=40, points=800, views="close", vary_appearance=False))
-    assert cli.main(["train", str(scene), "-o", str(tmp_path / "auto"), "--preset", "fast", "--iterations", "1", "--quiet"]) == 0
+    assert cli.main(["train", str(scene), "-o", str(tmp_path / "auto"), "--preset", "fast", "--iterations", "1", "--quiet",
+                     "--auto"]) == 0
     printed = capsys.readouterr().out
-    assert "sky_module = False  (sky covers" in printed and "-> no sky and no appearance change: plain 3DGS" in printed
+    assert "sky_module = False  (sky covers" in printed and "-> appearance modelling stays on" in printed
     cfg = json.loads((tmp_path / "auto" / "config.json").read_text())
-    assert cfg["train"]["baseline"] is True and cfg["model"]["sky_module"] is False
+    assert cfg["train"]["baseline"] is False and cfg["model"]["sky_module"] is False and cfg["loss"]["pseudo_masks"]
     assert cfg["model"]["cubemap_size"] == 16  # the fast preset's budget, below what the photos would ask for
     assert cli.main(["train", str(scene), "-o", str(tmp_path / "forced"), "--preset", "fast", "--iterations", "1",
-                     "--quiet", "--sky", "on", "--sh-degree", "0"]) == 0
+                     "--quiet", "--auto", "--sky", "on", "--sh-degree", "0"]) == 0
     cfg = json.loads((tmp_path / "forced" / "config.json").read_text())
-    assert cfg["train"]["baseline"] is False and cfg["model"]["sky_module"] is True and cfg["train"]["sh_degree"] == 0
+    assert cfg["model"]["sky_module"] is True and cfg["train"]["sh_degree"] == 0
     assert "sh_degree = 0  (set by you; the scene suggests 1" in capsys.readouterr().out

@@ -26,7 +26,9 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     auto = p.add_argument_group("fitting the model to the scene (new runs; see docs/tradeoffs.md)")
-    auto.add_argument("--no-auto", action="store_true", help="take the preset as it is, without looking at the scene")
+    auto.add_argument("--auto", action="store_true",
+                      help="look at the scene first and model only what it requires, within the preset (opt-in: on a "
+                           "sky-less scene leaving the sky out still costs accuracy, see docs/tradeoffs.md)")
     auto.add_argument("--sky", choices=["on", "off"], help="override the choice of the sky module")
     auto.add_argument("--appearance-model", choices=["on", "off"], help="override the choice of appearance modelling")
     auto.add_argument("--sh-degree", type=int, help="override the SH degree")
@@ -49,7 +51,7 @@ def run(args) -> int:
         cfg = cfg.replace(**changes)
         if args.baseline:
             cfg = baseline_config(cfg)
-        elif not args.no_auto:
+        elif args.auto:
             from warpsky.train.auto import fit_to_scene
             from warpsky.train.driver import open_scene
 

@@ -1,11 +1,12 @@
-"""Fit a run's configuration to its scene: what :mod:`warpsky.scene_profile` chose, within the
+"""Fit a run's configuration to its scene (``warpsky train --auto``): what :mod:`warpsky.scene_profile` chose, within the
 preset's budget, with the user's overrides on top.
 
 The preset sets the most the run may spend (SH degree, cubemap side, Gaussian cap); the scene
 may need less, and then gets less. The sky module is left out when the photos show no sky.
-Appearance modelling is left out only together with the sky (then the run is plain 3DGS):
-the neural sky is driven by the photos' sky embeddings, so a sky without encoders is not a
-configuration this model has.
+Appearance modelling is reported but kept: the neural sky is driven by the photos' sky
+embeddings, and plain 3DGS (the one configuration without encoders) also drops the transient
+masks, which cost 0.75 dB on a one-session close-up scene with people and cars
+(docs/tradeoffs.md). A masks-only mode is what this choice still lacks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import dataclasses
 from warpsky.scene_profile import Choice, choose, describe, profile_scene
 
 from .config import RunConfig
-from .loop import baseline_config
 
 #: override keys, as the CLI names them in its flags.
 KEYS = ("sky_module", "appearance", "sh_degree", "cubemap_size", "cap_max")
@@ -38,9 +38,7 @@ def fit_to_scene(cfg: RunConfig, scene, overrides: dict[str, object] | None = No
     model = dataclasses.replace(cfg.model, cubemap_size=int(value["cubemap_size"]), sky_module=bool(value["sky_module"]))
     fitted = dataclasses.replace(cfg, train=train, model=model)
     notes = []
-    if not value["appearance"] and not value["sky_module"]:
-        fitted = baseline_config(fitted)
-        notes.append("  -> no sky and no appearance change: plain 3DGS")
-    elif not value["appearance"]:
-        notes.append("  -> appearance modelling stays on: the neural sky needs the photo encoders")
+    if not value["appearance"]:
+        notes.append("  -> appearance modelling stays on: the sky needs the photo encoders, and without them the "
+                     "transient masks would go too")
     return fitted, "\n".join(["modelling only what the scene requires:", describe(chosen, overrides), *notes])
