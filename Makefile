@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints-ci.txt
 # the sky-aware model on it (CPU-sized), evaluate it on the held-out views, render an orbit.
 DEMO := demo-out
 demo: $(STAMP)
-	$(VENV)/bin/warpsky generate $(DEMO)/scene --photos 24 --size 96 --force
+	$(VENV)/bin/warpsky synth -o $(DEMO)/scene --photos 24 --size 96 --force
 	rm -rf $(DEMO)/run
 	$(VENV)/bin/warpsky train $(DEMO)/scene -o $(DEMO)/run --preset fast --iterations 300
 	$(VENV)/bin/warpsky eval $(DEMO)/run

@@ -194,11 +194,11 @@ def test_same_seed_same_scene_and_bad_config(tmp_path):
 
 
 def test_generate_command(tmp_path, capsys):
-    from warpsky.commands import generate as cmd
+    from warpsky.commands import synth as cmd
 
     parser = argparse.ArgumentParser()
     cmd.register(parser.add_subparsers())
-    args = parser.parse_args(["generate", str(tmp_path / "g"), "--photos", "3", "--size", "16", "--points", "40",
+    args = parser.parse_args(["synth", "-o", str(tmp_path / "g"), "--photos", "3", "--size", "16", "--points", "40",
                               "--test-every", "2", "--transients", "0", "1"])
     assert args.run(args) == 0
     assert "3 photos (2 test)" in capsys.readouterr().out

@@ -1,6 +1,6 @@
 """A scene folder as a dataset: posed pinhole views, lazy photos and masks, sparse points.
 
-Scene folder layout (written by ``warpsky prepare`` and ``warpsky generate``)::
+Scene folder layout (written by ``warpsky prepare`` and ``warpsky synth``)::
 
     images/        the photos (names as in the COLMAP model)
     masks/         one palette PNG label map per photo, ``<stem>.png``: 0 transient, 1 static, 2 sky

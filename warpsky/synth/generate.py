@@ -52,8 +52,8 @@ class SynthConfig:
     down at the walls and the ground: next to no sky in the photos).
     """
 
-    photos: int = 32
-    size: int = 128
+    photos: int = 40
+    size: int = 160
     seed: int = 0
     test_every: int = 8
     supersample: int = 2

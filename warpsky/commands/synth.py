@@ -1,18 +1,18 @@
-"""``warpsky generate OUT_DIR``: make a generated in-the-wild scene with known truth."""
+"""``warpsky synth -o SCENE_DIR``: make a generated in-the-wild scene with known truth."""
 
 from __future__ import annotations
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "generate",
+        "synth",
         help="generate a small in-the-wild scene (photos, masks, COLMAP model, split, truth/)",
         description="Render a textured building under changing skies, exposures and white balance, "
         "with people and cars in front, by an independent ray caster; write a scene folder plus truth/.",
     )
-    p.add_argument("out", help="output scene folder")
-    p.add_argument("--photos", type=int, default=32, help="number of photos (default 32)")
-    p.add_argument("--size", type=int, default=128, help="image width in px; height is 3/4 of it (default 128)")
+    p.add_argument("-o", "--out", required=True, help="output scene folder")
+    p.add_argument("--photos", type=int, default=40, help="number of photos (default 40)")
+    p.add_argument("--size", type=int, default=160, help="image width in px; height is 3/4 of it (default 160)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--test-every", type=int, default=8, help="every k-th photo is a test photo (default 8)")
     p.add_argument("--points", type=int, default=4000, help="sparse points on the surfaces (default 4000)")
