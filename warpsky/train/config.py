@@ -18,6 +18,11 @@ import json
 from dataclasses import dataclass, field
 
 from warpsky.config import Config, LossConfig, ModelConfig, dataclass_from_json
+from warpsky.strategy import DefaultStrategy
+
+#: the TrainConfig fields that configure the DefaultStrategy, under the same names.
+STRATEGY_FIELDS = ("grow_grad2d", "grow_scale3d", "prune_opa", "prune_scale3d", "refine_start", "refine_stop",
+                   "refine_every", "reset_every", "cap_max", "absgrad")
 
 #: version of the run folder format (config.json, checkpoints); a folder with another is refused.
 RUN_VERSION = 1
@@ -64,17 +69,18 @@ class TrainConfig:
     lr_sky_texels: float = 1e-2
     """T_sky, the implicit cubemap (a texture: a larger rate, as for the Gaussians' colours)."""
 
-    # density control (warpsky.strategy.DefaultStrategy; lengths in scene extents)
-    grow_grad2d: float = 0.0002
-    grow_scale3d: float = 0.01
-    prune_opa: float = 0.005
-    prune_scale3d: float = 0.1
-    refine_start: int = 500
-    refine_stop: int = 15_000
-    refine_every: int = 100
-    reset_every: int = 3000
-    cap_max: int = 1_000_000
-    absgrad: bool = False
+    # density control (warpsky.strategy.DefaultStrategy, whose defaults these are; lengths in
+    # scene extents)
+    grow_grad2d: float = DefaultStrategy.grow_grad2d
+    grow_scale3d: float = DefaultStrategy.grow_scale3d
+    prune_opa: float = DefaultStrategy.prune_opa
+    prune_scale3d: float = DefaultStrategy.prune_scale3d
+    refine_start: int = DefaultStrategy.refine_start
+    refine_stop: int = DefaultStrategy.refine_stop
+    refine_every: int = DefaultStrategy.refine_every
+    reset_every: int = DefaultStrategy.reset_every
+    cap_max: int = DefaultStrategy.cap_max
+    absgrad: bool = DefaultStrategy.absgrad
 
     # bookkeeping (0: never)
     log_every: int = 10

@@ -27,7 +27,7 @@ from warpsky.models import Appearance, SkyAwareModel, compose_sky, pixel_ray_dir
 from warpsky.render import rasterize
 from warpsky.strategy import DefaultStrategy
 
-from .config import RunConfig
+from .config import STRATEGY_FIELDS, RunConfig
 from .gaussians import exponential_lr, init_gaussians, make_optimizers, scene_extent, sh_coefficients
 from .guard import StepGuard, TrainingDiverged
 
@@ -82,11 +82,7 @@ class Trainer:
         self.params = init_gaussians(points, scene.colors, t.sh_degree, t.init_opacity, features)
         self.optimizers = make_optimizers(self.params, self.gaussian_lrs(0))
         self.model_optimizer = self._make_model_optimizer()
-        self.strategy = DefaultStrategy(
-            scene_scale=self.extent, grow_grad2d=t.grow_grad2d, grow_scale3d=t.grow_scale3d, prune_opa=t.prune_opa,
-            prune_scale3d=t.prune_scale3d, refine_start=t.refine_start, refine_stop=t.refine_stop,
-            refine_every=t.refine_every, reset_every=t.reset_every, cap_max=t.cap_max, absgrad=t.absgrad,
-        )
+        self.strategy = DefaultStrategy(scene_scale=self.extent, **{k: getattr(t, k) for k in STRATEGY_FIELDS})
         self.strategy_state = self.strategy.initialize_state(self.params)
         self.step = 0
         self.train_seconds = 0.0
