@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from warpsky.novel.cameras import look_at
+
 
 @dataclass
 class Scene:
@@ -48,18 +50,9 @@ class Scene:
 
 
 def look_at_viewmat(eye, target, up=(0.0, -1.0, 0.0)) -> torch.Tensor:
-    """World-to-camera [4,4] (OpenCV axes) of a camera at ``eye`` looking at ``target``."""
+    """World-to-camera [4,4] float32 (OpenCV axes) of a camera at ``eye`` looking at ``target``."""
     eye, target, up = (torch.tensor(v, dtype=torch.float64) for v in (eye, target, up))
-    z = target - eye
-    z = z / z.norm()
-    x = torch.linalg.cross(z, up)
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    rot = torch.stack([x, y, z])
-    vm = torch.eye(4, dtype=torch.float64)
-    vm[:3, :3] = rot
-    vm[:3, 3] = -rot @ eye
-    return vm.float()
+    return look_at(eye, target, up).float()
 
 
 def random_scene(n=40, width=37, height=29, seed=0, sh_degree=None, background=None, device="cpu",

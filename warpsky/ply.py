@@ -24,9 +24,8 @@ import os
 import numpy as np
 
 from warpsky.atomic import atomic_target
+from warpsky.kernels.sh import SH_C0  # degree-0 SH constant, re-exported: colour = SH_C0 * dc + 0.5
 
-#: degree-0 real spherical harmonic, Y_0^0 = 1 / (2 sqrt(pi)).
-SH_C0 = 0.28209479177387814
 #: opacities are clamped to [OPACITY_EPS, 1 - OPACITY_EPS] before the logit (about +-16.6),
 #: so 0 and 1 stay finite on disk; they read back as 6e-8 and 1 - 6e-8.
 OPACITY_EPS = 2.0**-24

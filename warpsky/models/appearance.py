@@ -12,10 +12,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .encoding import positional_encoding
+from warpsky.kernels.sh import SH_C0  # degree-0 SH constant: colour = SH_C0 * dc + 0.5 (3DGS)
 
-SH_C0 = 0.28209479177387814
-"""Degree-0 real spherical-harmonics constant: colour = SH_C0 * dc + 0.5 (3DGS)."""
+from .encoding import positional_encoding
 
 
 def init_gaussian_features(means: torch.Tensor, n_freqs: int) -> torch.Tensor:

@@ -50,9 +50,10 @@ class StepGuard:
         """Judge one step (see the module doc). On "skip"/"rollback" the gradients of
         ``named_params`` are set to None, so no optimizer moves with them."""
         named = list(named_params)
-        bad = None if bool(torch.isfinite(loss).all()) else "loss"
-        if bad is None:
-            bad = next((name for name, p in named if p.grad is not None and not bool(torch.isfinite(p.grad).all())), None)
+        # every finiteness test on the device, then one host sync for them all
+        checked = [("loss", loss)] + [(name, p.grad) for name, p in named if p.grad is not None]
+        finite = torch.stack([torch.isfinite(t).all() for _, t in checked]).tolist()
+        bad = next((name for (name, _), ok in zip(checked, finite) if not ok), None)
         if bad is None:
             self.bad_in_row = 0
             self.good_steps += 1

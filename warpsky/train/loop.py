@@ -47,6 +47,12 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = N
     return float(-10.0 * torch.log10(mse.clamp_min(1e-10)))
 
 
+def _floats(terms: dict[str, torch.Tensor]) -> dict[str, float]:
+    """The scalar loss terms as Python floats, read back in one host sync."""
+    values = torch.stack([torch.as_tensor(v).detach().float().reshape(()) for v in terms.values()]).tolist()
+    return dict(zip(terms, values))
+
+
 #: near plane of the training renders, as a fraction of the scene extent.
 NEAR_PER_EXTENT = 1e-3
 
@@ -203,11 +209,11 @@ class Trainer:
             self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
             # draw past the photos that led here, so the replay does not take the same path
             torch.randint(len(self.train_ids), (failed_at - self.step + 1,), generator=self.view_generator)
-            return {**{k: float(val.detach()) for k, val in terms.items()}, "psnr": float("nan"),
+            return {**_floats(terms), "psnr": float("nan"),
                     "gaussians": self.params["means"].shape[0], "rolled_back": 1}
         self.step += 1
         keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
-        row = {k: float(val.detach()) for k, val in terms.items()}
+        row = _floats(terms)
         row.update(psnr=psnr(out["image"], v["image"], keep), gaussians=self.params["means"].shape[0],
                    skipped=int(verdict.action != "ok"), **counts)
         return row
