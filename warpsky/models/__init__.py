@@ -128,4 +128,7 @@ class SkyAwareModel(nn.Module):
         if directions.shape[-1] != 3:
             raise ValueError(f"directions must be [..., 3], got {tuple(directions.shape)}")
         flat = directions.reshape(-1, 3).float()
-        return cubemap_lookup(flat, appearance.sky_cubemap[index].float().contiguous()).reshape(directions.shape)
+        # the cubemap is the sky MLP's output or was checked by appearance_from; the rays are
+        # the caller's: no per-step value check (a host sync) here
+        cube = appearance.sky_cubemap[index].float().contiguous()
+        return cubemap_lookup(flat, cube, validate=False).reshape(directions.shape)

@@ -93,8 +93,9 @@ def cubemap_lookup_torch(directions: torch.Tensor, cubemap: torch.Tensor) -> tor
     return (1 - fy) * top + fy * bottom
 
 
-def _check(directions: torch.Tensor, cubemap: torch.Tensor, dtype: torch.dtype | None) -> None:
-    """ValueError naming the argument for wrong shapes, dtypes, devices or non-finite values."""
+def _check(directions: torch.Tensor, cubemap: torch.Tensor, dtype: torch.dtype | None, values: bool = True) -> None:
+    """ValueError naming the argument for wrong shapes, dtypes, devices, and (with ``values``,
+    at the cost of one host sync) non-finite values or zero directions."""
     if not isinstance(directions, torch.Tensor) or directions.ndim != 2 or directions.shape[1] != 3:
         raise ValueError(f"directions must be a tensor [P, 3], got {getattr(directions, 'shape', type(directions))}")
     if not isinstance(cubemap, torch.Tensor) or cubemap.ndim != 4 or cubemap.shape[0] != 6:
@@ -107,6 +108,8 @@ def _check(directions: torch.Tensor, cubemap: torch.Tensor, dtype: torch.dtype |
         raise ValueError("directions and cubemap must be floating point")
     if directions.device != cubemap.device:
         raise ValueError(f"directions ({directions.device}) and cubemap ({cubemap.device}) must share a device")
+    if not values:
+        return
     bad_cube, bad_dirs, zero_dirs = torch.stack(
         [
             ~torch.isfinite(cubemap).all(),
@@ -155,12 +158,13 @@ def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Ten
     return to_warp(directions, wp.vec3), to_warp(cubemap, wp.float32), to_warp(out, wp.float32)
 
 
-def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
+def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor, validate: bool = True) -> torch.Tensor:
     """Seamless bilinear lookup: features [P, C] of ``cubemap`` [6, C, L, L] along world
     ``directions`` [P, 3] (any non-zero length). Both float32 on one device ("cpu" or "cuda:N").
 
     Differentiable w.r.t. both inputs. Raises ValueError naming the argument for wrong shapes,
-    dtypes or devices, NaN/Inf values and zero directions.
+    dtypes or devices, and with ``validate`` (one host sync; off in training loops, as in
+    :func:`warpsky.rasterize`) for NaN/Inf values and zero directions.
     """
-    _check(directions, cubemap, dtype=torch.float32)
+    _check(directions, cubemap, dtype=torch.float32, values=validate)
     return _CubemapLookup.apply(directions, cubemap)
