@@ -1,6 +1,8 @@
 """Each Warp stage on its own: projection and SH (generated adjoints, verified here) and tile
 binning, against the float64 reference and finite differences."""
 
+import math
+
 import pytest
 import torch
 
@@ -116,28 +118,84 @@ def test_sh_higher_k_than_degree(device):
     torch.testing.assert_close(full, cut, rtol=0, atol=0)
 
 
-def test_binning_matches_brute_force(device):
+def _footprint_rule(m2, cn, opac, tx, ty, ts, width, height):
+    """float64 twin of the binning rule: the minimum of q = d^T conic d over tile (tx, ty)'s
+    pixel-centre rectangle, against the footprint level 2 ln(255 o) plus the kernel's margin."""
+    from warpsky.kernels.binning import FOOTPRINT_MARGIN
+
+    a, b, c = (float(v) for v in cn)
+    mx, my = (float(v) for v in m2)
+    t = 2.0 * math.log(float(opac) * 255.0)
+    level = max(t, 0.0) + FOOTPRINT_MARGIN * (1.0 + t)
+    lx, hx = tx * ts + 0.5 - mx, min((tx + 1) * ts, width) - 0.5 - mx
+    ly, hy = ty * ts + 0.5 - my, min((ty + 1) * ts, height) - 0.5 - my
+    if lx <= 0 <= hx and ly <= 0 <= hy:
+        return True
+    q = math.inf
+    for dx in (lx, hx):
+        dy = min(max(-b * dx / c, ly), hy)
+        q = min(q, a * dx * dx + 2 * b * dx * dy + c * dy * dy)
+    for dy in (ly, hy):
+        dx = min(max(-b * dy / a, lx), hx)
+        q = min(q, a * dx * dx + 2 * b * dx * dy + c * dy * dy)
+    return q <= level
+
+
+def _project_and_bin(s, ts):
+    m2, cn, z, radii = _warp_project(s.means, s.quats, s.scales, s.opacities, s)
+    bins = bin_gaussians(m2, cn, s.opacities, radii, z, s.width, s.height, ts)
+    return [t.cpu() for t in (m2, cn, z, radii)], bins
+
+
+@pytest.mark.parametrize("anisotropic", [False, True])
+def test_binning_matches_brute_force(device, anisotropic):
+    """Each tile lists exactly the Gaussians whose footprint ellipse meets its pixel centres'
+    rectangle (the rule evaluated in float64), front to back."""
     s = random_scene(n=80, width=70, height=45, seed=9, device=device)
-    m2, _, z, radii = _warp_project(s.means, s.quats, s.scales, s.opacities, s)
+    if anisotropic:  # needles and discs at random rotations: their boxes hold many missed tiles
+        s.scales[:, 0] *= 6.0
+        s.scales[:, 1] *= 0.2
     ts = 16
-    bins = bin_gaussians(m2, radii, z, s.width, s.height, ts)
+    (m2, cn, z, radii), bins = _project_and_bin(s, ts)
     assert (bins.tiles_x, bins.tiles_y) == (5, 3)
     ranges, ids = bins.ranges.cpu(), bins.gauss_ids.cpu()
-    m2, z, radii = m2.cpu(), z.cpu(), radii.cpu()
+    opac = s.opacities.cpu()
     total = 0
     for t in range(15):
         tx, ty = t % 5, t // 5
-        want = []
-        for i in range(80):
-            r = int(radii[i])
-            if r <= 0:
-                continue
-            x0, x1 = int(torch.floor((m2[i, 0] - r) / ts)), int(torch.floor((m2[i, 0] + r) / ts)) + 1
-            y0, y1 = int(torch.floor((m2[i, 1] - r) / ts)), int(torch.floor((m2[i, 1] + r) / ts)) + 1
-            if x0 <= tx < x1 and y0 <= ty < y1:
-                want.append(i)
+        want = [i for i in range(80) if radii[i] > 0
+                and _footprint_rule(m2[i], cn[i], opac[i], tx, ty, ts, s.width, s.height)]
         want.sort(key=lambda i: (float(z[i]), i))
         got = ids[ranges[t, 0]:ranges[t, 1]].tolist()
         assert got == want, f"tile {t}"
         total += len(want)
     assert bins.num_intersections == total > 80
+
+
+def test_binning_keeps_every_drawn_pixel(device):
+    """No pixel loses a Gaussian the blend would draw there (alpha >= 1/255 at its centre), and
+    the footprint lists fewer tiles than the square box of the radius for elongated Gaussians."""
+    s = random_scene(n=60, width=64, height=48, seed=4, device=device)
+    s.scales[:, 0] *= 8.0
+    s.scales[:, 2] *= 0.1
+    ts = 8
+    (m2, cn, z, radii), bins = _project_and_bin(s, ts)
+    ranges, ids = bins.ranges.cpu(), bins.gauss_ids.cpu()
+    ys, xs = torch.meshgrid(torch.arange(s.height, dtype=torch.float64) + 0.5,
+                            torch.arange(s.width, dtype=torch.float64) + 0.5, indexing="ij")
+    opac = s.opacities.cpu().double()
+    square = 0
+    for i in range(60):
+        if radii[i] <= 0:
+            continue
+        dx, dy = xs - float(m2[i, 0]), ys - float(m2[i, 1])
+        a, b, c = (float(v) for v in cn[i])
+        alpha = opac[i] * torch.exp(-0.5 * (a * dx * dx + 2 * b * dx * dy + c * dy * dy))
+        drawn = (alpha >= 1 / 255).nonzero()
+        for t in {(int(y) // ts) * bins.tiles_x + int(x) // ts for y, x in drawn.tolist()}:
+            assert i in ids[ranges[t, 0]:ranges[t, 1]].tolist(), f"Gaussian {i} missing from tile {t}"
+        r = int(radii[i])
+        x0, x1 = max(0, math.floor((m2[i, 0] - r) / ts)), min(bins.tiles_x, math.floor((m2[i, 0] + r) / ts) + 1)
+        y0, y1 = max(0, math.floor((m2[i, 1] - r) / ts)), min(bins.tiles_y, math.floor((m2[i, 1] + r) / ts) + 1)
+        square += (x1 - x0) * (y1 - y0)
+    assert bins.num_intersections < 0.8 * square

@@ -71,7 +71,7 @@ def rasterize(
     if means2d.requires_grad:
         means2d.retain_grad()
     rgb_colors = colors if sh_degree is None else eval_sh(means, colors, viewmat, sh_degree)
-    bins = bin_gaussians(means2d, radii, depths, width, height, tile_size)
+    bins = bin_gaussians(means2d, conics, opacities, radii, depths, width, height, tile_size)
     meta: dict = {}
     rgb, alpha, depth = blend_tiles(means2d, conics, rgb_colors, opacities, depths, bins, width, height,
                                     meta if absgrad else None)

@@ -32,10 +32,13 @@ class TileBins:
         return int(self.gauss_ids.shape[0])
 
 
-def bin_gaussians(means2d, radii, depths, width: int, height: int, tile_size: int) -> TileBins:
+def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height: int, tile_size: int) -> TileBins:
     """Sort the (tile, Gaussian) intersections of projected Gaussians.
 
-    means2d [N,2], radii [N] int32, depths [N] (positive where radius > 0). The one host sync
+    means2d [N,2] [px], conics [N,3] [1/px^2], opacities [N], radii [N] int32 (0: culled),
+    depths [N] (positive where radius > 0). A Gaussian is listed in the tiles its footprint
+    ellipse touches (see ``warpsky.kernels.binning``), the pixels where the blend can draw it.
+    The one host sync
     of a frame happens here: the intersection count (the last prefix sum) is read back to size
     the key buffers (2x count, as the radix sort needs). Everything else stays on the device.
     """
@@ -50,11 +53,14 @@ def bin_gaussians(means2d, radii, depths, width: int, height: int, tile_size: in
     if n == 0:
         return empty
     w_means2d = to_warp(means2d, wp.vec2)
+    w_conics = to_warp(conics, wp.vec3)
+    w_opacities = to_warp(opacities)
     w_radii = to_warp(radii)
+    grid = [tile_size, width, height, tiles_x, tiles_y]
     counts = torch.empty(n, dtype=torch.int32, device=dev)
     ends = torch.empty(n, dtype=torch.int32, device=dev)
     with on_stream(dev):
-        wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_radii, tile_size, tiles_x, tiles_y],
+        wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_conics, w_opacities, w_radii, *grid],
                   outputs=[to_warp(counts)], device=wdev)
         wp.utils.array_scan(to_warp(counts), to_warp(ends), inclusive=True)
     total = int(ends[-1].item())  # the frame's one host sync
@@ -66,7 +72,8 @@ def bin_gaussians(means2d, radii, depths, width: int, height: int, tile_size: in
     depth_bits = depths.detach().contiguous().view(torch.int32)
     with on_stream(dev):
         wp.launch(K.emit_intersections, dim=n,
-                  inputs=[w_means2d, w_radii, to_warp(depth_bits), to_warp(ends), tile_size, tiles_x, tiles_y],
+                  inputs=[w_means2d, w_conics, w_opacities, w_radii, to_warp(depth_bits), to_warp(ends),
+                          to_warp(counts), *grid],
                   outputs=[w_keys, to_warp(ids)], device=wdev)
         # Sort only the bits in use: 32 of depth, and as many as the largest tile id needs.
         end_bit = 32 + max(1, (n_tiles - 1).bit_length())
