@@ -72,11 +72,42 @@ def measure(render, params, viewmat, K, width, height, cot, device, warmup, repe
     return t_fwd, t_both, peak
 
 
+def profile_kernels(render, params, viewmat, K, width, height, cot, repeats: int, top: int = 12) -> str:
+    """Table of the CUDA kernels of ``repeats`` forward+backward passes (torch.profiler, CUPTI:
+    Warp's and CUB's kernels included), by total device time, with time per pass."""
+    from torch.profiler import ProfilerActivity, profile
+
+    leaves = [p.detach().clone().requires_grad_() for p in params]
+
+    def both():
+        rgb, alpha = render(*leaves, viewmat, K, width, height)
+        torch.autograd.backward([rgb, alpha], cot)
+
+    both()
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        for _ in range(repeats):
+            both()
+        torch.cuda.synchronize()
+    rows = []
+    for e in prof.key_averages():
+        t = e.self_device_time_total
+        if t > 0:
+            rows.append((t, e.count, e.key))
+    rows.sort(reverse=True)
+    total = sum(r[0] for r in rows)
+    lines = [f"  {t / repeats / 1000:8.3f} ms/pass {100 * t / total:5.1f} %  x{c // repeats:<3d} {k[:110]}"
+             for t, c, k in rows[:top]]
+    return f"  {total / repeats / 1000:8.3f} ms/pass in all kernels\n" + "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", default=SIZES, help="WxHxN entries")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--profile", nargs="*", default=None, metavar="WxHxN",
+                    help="afterwards, list each library's CUDA kernels by time for these sizes (default 1920x1080x1000000)")
     args = ap.parse_args()
     device = torch.device("cuda:0")
     print(machine_line(device))
@@ -102,6 +133,15 @@ def main() -> None:
         print(f"| {width}x{height} | {n:,} | {float(diff.max()):.4f} | {float(diff.mean()):.5f} | {wf:.2f} | {gf:.2f} | "
               f"{wf / gf:.2f}x | {wb:.2f} | {gb:.2f} | {wb / gb:.2f}x | {wm:.0f} | {gm:.0f} |", flush=True)
         del params, a, b, cot
+        torch.cuda.empty_cache()
+    for spec in ([] if args.profile is None else args.profile or ["1920x1080x1000000"]):
+        width, height, n = (int(v) for v in spec.split("x"))
+        params, viewmat, K = bench_scene(n, width, height, device)
+        cot = [torch.ones(height, width, 3, device=device), torch.ones(height, width, 1, device=device)]
+        for name, r in (("warpsky", warpsky_render), ("gsplat", gsplat_render)):
+            print(f"\n{name} kernels, forward+backward at {width}x{height}, {n:,} Gaussians:")
+            print(profile_kernels(r, params, viewmat, K, width, height, cot, repeats=5), flush=True)
+        del params, cot
         torch.cuda.empty_cache()
 
 

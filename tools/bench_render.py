@@ -30,19 +30,22 @@ HEADER = ("| run | image | Gaussians | device | bake ms | frame ms (median) | FP
           "|---|---|---|---|---|---|---|")
 
 
-def photo_size_cameras(trainer, cams: list[dict]) -> list[dict]:
-    """``cams`` (scene views at the run's size) at the size of their photos on disk."""
+def photo_size_cameras(trainer, cams: list[dict], long_side: int | None = None) -> list[dict]:
+    """``cams`` (scene views at the run's size) at the size of their photos on disk, or with
+    their longer side at ``long_side`` px (aspect kept)."""
     out = []
     for c in cams:
         view = next(v for v in trainer.scene.views if v.name == c["name"])
         w, h = image_size(view.image_path)
+        if long_side:
+            w, h = round(w * long_side / max(w, h)), round(h * long_side / max(w, h))
         K = torch.from_numpy(scale_intrinsics(c["K"].numpy(), (c["width"], c["height"]), (w, h))).float()
         out.append({**c, "K": K, "width": w, "height": h})
     return out
 
 
 @torch.no_grad()
-def bench(run_dir: str, device: torch.device, warmup: int, repeats: int) -> list[dict]:
+def bench(run_dir: str, device: torch.device, warmup: int, repeats: int, long_side: int | None = None) -> list[dict]:
     _, trainer = open_run(run_dir, str(device))
     split = "test" if trainer.scene.indices("test") else "train"
     photo = trainer.scene.views[trainer.scene.indices(split)[0]].image_path
@@ -51,7 +54,7 @@ def bench(run_dir: str, device: torch.device, warmup: int, repeats: int) -> list
     appearance = photo_appearance(trainer, photo)
     bake_ms = statistics.median(timer(lambda: box.update(baked=bake(trainer, appearance))) for _ in range(repeats))
     run_cams = scene_cameras(trainer.scene, split)
-    sets = [photo_size_cameras(trainer, run_cams)]
+    sets = [photo_size_cameras(trainer, run_cams, long_side)]
     if (sets[0][0]["width"], sets[0][0]["height"]) != (run_cams[0]["width"], run_cams[0]["height"]):
         sets.append(run_cams)
     rows = []
@@ -78,12 +81,14 @@ def main() -> None:
     ap.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     ap.add_argument("--warmup", type=int, default=3, help="untimed frames first (kernel compilation)")
     ap.add_argument("--repeats", type=int, default=5, help="timed passes over the cameras")
+    ap.add_argument("--long-side", type=int, default=None,
+                    help="render at this longer side (px) instead of the photos' size on disk")
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md", help="Markdown file to append to")
     ap.add_argument("--no-append", action="store_true", help="print only")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
-    rows = bench(args.run_dir, device, args.warmup, args.repeats)
+    rows = bench(args.run_dir, device, args.warmup, args.repeats, args.long_side)
     table = HEADER + "\n" + "\n".join(format_row(r) for r in rows)
     print(line, table, sep="\n")
     if not args.no_append:
