@@ -11,81 +11,25 @@ Pipeline (driven by ``warpsky.ops.binning``):
 4. ``wp.utils.radix_sort_pairs`` over the bits in use only;
 5. ``tile_ranges``: [start, end) of each tile's run in the sorted list.
 
-Which tiles a Gaussian touches is decided exactly, not by a bounding square: the blend skips a
-pixel where ``o * exp(-q / 2) < 1/255``, q being the Mahalanobis form ``d^T conic d`` of the
-pixel centre's offset d, so the Gaussian's footprint is the ellipse ``q <= 2 ln(255 o)``. A tile
-is listed when the minimum of q over the rectangle spanned by its pixel centres is inside that
-ellipse (with a small margin so that float rounding never drops a pixel the blend would draw).
-The candidates are the tiles of the ellipse's axis-aligned box. On the benchmark scene
-(1M Gaussians, 1920x1080) this lists 0.51x the intersections of the opacity-aware square box.
+Which tiles a Gaussian touches is decided exactly, not by a bounding square: a tile is listed
+when the Gaussian's footprint ellipse (``warpsky.kernels.footprint``) meets the rectangle of its
+pixel centres; the candidates are the tiles of the ellipse's axis-aligned box. On the benchmark
+scene (1M Gaussians, 1920x1080) this lists 0.51x the intersections of the opacity-aware square
+box the radius gives.
 """
 
 import warp as wp
 
-from .projection import ALPHA_MIN
-
-#: relative margin on the footprint's q-threshold (float32 rounding in the blend's own q).
-FOOTPRINT_MARGIN = 1.0e-3
-
-
-@wp.func
-def footprint_level(opacity: float) -> float:
-    """q-level of the footprint ellipse ``q <= level`` of a Gaussian of ``opacity`` (with margin)."""
-    t = 2.0 * wp.log(opacity / ALPHA_MIN)
-    return wp.max(t, 0.0) + FOOTPRINT_MARGIN * (1.0 + t)
-
-
-@wp.func
-def footprint_box(mean: wp.vec2, conic: wp.vec3, level: float, radius: int, tile_size: int, tiles_x: int,
-                  tiles_y: int) -> wp.vec4i:
-    """Tiles [x0, x1) x [y0, y1) of the footprint ellipse's axis-aligned box (half-extents
-    sqrt(level * Sigma_xx), sqrt(level * Sigma_yy) px, at most ``radius``)."""
-    det = conic[0] * conic[2] - conic[1] * conic[1]
-    r = float(radius)
-    ex = wp.min(wp.sqrt(level * conic[2] / det), r)
-    ey = wp.min(wp.sqrt(level * conic[0] / det), r)
-    ts = float(tile_size)
-    x0 = wp.clamp(int(wp.floor((mean[0] - ex) / ts)), 0, tiles_x)
-    x1 = wp.clamp(int(wp.floor((mean[0] + ex) / ts)) + 1, 0, tiles_x)
-    y0 = wp.clamp(int(wp.floor((mean[1] - ey) / ts)), 0, tiles_y)
-    y1 = wp.clamp(int(wp.floor((mean[1] + ey) / ts)) + 1, 0, tiles_y)
-    return wp.vec4i(x0, x1, y0, y1)
-
-
-@wp.func
-def edge_min(conic: wp.vec3, d_fixed: float, lo: float, hi: float, fixed_is_x: bool) -> float:
-    """Minimum of q over one edge of a rectangle: the offset along one axis is ``d_fixed``,
-    the other runs over [lo, hi]."""
-    a = conic[0]
-    b = conic[1]
-    c = conic[2]
-    q = float(0.0)
-    if fixed_is_x:
-        dy = wp.clamp(-b * d_fixed / c, lo, hi)
-        q = a * d_fixed * d_fixed + 2.0 * b * d_fixed * dy + c * dy * dy
-    else:
-        dx = wp.clamp(-b * d_fixed / a, lo, hi)
-        q = a * dx * dx + 2.0 * b * dx * d_fixed + c * d_fixed * d_fixed
-    return q
+from .footprint import footprint_box, footprint_level, touches_pixels
 
 
 @wp.func
 def touches_tile(mean: wp.vec2, conic: wp.vec3, level: float, tx: int, ty: int, tile_size: int, width: int,
                  height: int) -> bool:
-    """True when some point of tile (tx, ty)'s pixel-centre rectangle has q <= ``level``.
-
-    q is convex, so its minimum over the rectangle is 0 when the mean lies inside, else on one
-    of the four edges (each a 1-D quadratic, minimised in closed form and clamped).
-    """
-    lx = float(tx * tile_size) + 0.5 - mean[0]
-    hx = float(wp.min((tx + 1) * tile_size, width)) - 0.5 - mean[0]
-    ly = float(ty * tile_size) + 0.5 - mean[1]
-    hy = float(wp.min((ty + 1) * tile_size, height)) - 0.5 - mean[1]
-    if lx <= 0.0 and hx >= 0.0 and ly <= 0.0 and hy >= 0.0:
-        return True
-    q = wp.min(edge_min(conic, lx, ly, hy, True), edge_min(conic, hx, ly, hy, True))
-    q = wp.min(q, wp.min(edge_min(conic, ly, lx, hx, False), edge_min(conic, hy, lx, hx, False)))
-    return q <= level
+    """True when the footprint meets a pixel-centre rectangle of tile (tx, ty) (clipped to the image)."""
+    x0 = tx * tile_size
+    y0 = ty * tile_size
+    return touches_pixels(mean, conic, level, x0, wp.min(x0 + tile_size, width), y0, wp.min(y0 + tile_size, height))
 
 
 @wp.kernel

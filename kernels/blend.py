@@ -17,6 +17,7 @@ used: see docs/architecture.md.
 
 import warp as wp
 
+from .footprint import footprint_level, touches_pixels
 from .projection import ALPHA_MIN
 
 ALPHA_MAX = 0.999
@@ -136,8 +137,9 @@ def blend_backward(
     ``block`` is ``tile_size^2`` (one block per image tile: the reduction spares the atomics on
     Gaussians that many pixels share) or 1 (one pixel per block, no reduction: the CPU's choice).
     All threads of a block walk the tile's list together from the block's deepest last index,
-    so every thread reaches each cooperative reduction. With ``skip_missed`` a cheaper integer
-    reduction first checks whether any pixel of the block met the Gaussian.
+    so every thread reaches each cooperative reduction. With ``skip_missed`` the block skips a
+    Gaussian whose footprint misses all of its pixels (``warpsky.kernels.footprint``: the same
+    arithmetic in every thread, so the branch is block-uniform and needs no reduction).
     """
     blk, lane = wp.tid()
     pix = pixel_of(blk * block + lane, tile_size, tiles_x)
@@ -158,6 +160,16 @@ def blend_backward(
         g_alpha = v_alpha[p]
     block_last = wp.tile_max(wp.tile(last))[0]
     start = ranges[pix[2], 0]
+    # the block's pixels, within a rectangle: part of one tile row, else whole rows of the tile
+    first = pixel_of(blk * block, tile_size, tiles_x)
+    final = pixel_of(blk * block + block - 1, tile_size, tiles_x)
+    bx0 = first[0]
+    bx1 = final[0] + 1
+    if final[1] != first[1]:
+        bx0 = first[0] - (first[0] % tile_size)
+        bx1 = bx0 + tile_size
+    bx1 = wp.min(bx1, width)
+    by1 = wp.min(final[1] + 1, height)
     px = float(x) + 0.5
     py = float(y) + 0.5
 
@@ -167,8 +179,10 @@ def blend_backward(
     for step in range(block_last - start + 1):
         k = block_last - step
         g = gauss_ids[k]
+        if skip_missed != 0:
+            if not touches_pixels(means2d[g], conics[g], footprint_level(opacities[g]), bx0, bx1, first[1], by1):
+                continue
         d = GradVec()
-        hit = int(0)
         if k <= last:
             s = gaussian_sigma(means2d[g], conics[g], px, py)
             gauss = wp.exp(-s[0])
@@ -187,7 +201,6 @@ def blend_backward(
                 )
                 behind_rgb = behind_rgb + w * c
                 behind_depth = behind_depth + w * z
-                hit = 1
                 v_c = w * g_rgb
                 d[5] = v_c[0]
                 d[6] = v_c[1]
@@ -208,11 +221,6 @@ def blend_backward(
                     d[8] = gauss * v_a
                     d[10] = wp.abs(v_mx)
                     d[11] = wp.abs(v_my)
-        if skip_missed != 0:
-            # one integer reduction tells the whole block whether any of its pixels met g;
-            # when none did, the 12-wide reduction is skipped (the value is block-uniform)
-            if wp.tile_max(wp.tile(hit))[0] == 0:
-                continue
         total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
         if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
             wp.atomic_add(grads, g, total)

@@ -63,7 +63,8 @@ def cpu_blocks():
     wp.config.enable_cpu_blocks = old
 
 
-@pytest.mark.parametrize("tile_size,n,spread,skip_missed", [(16, 40, 0.7, True), (8, 400, 0.3, True), (4, 60, 0.7, False)])
+@pytest.mark.parametrize("tile_size,n,spread,skip_missed", [(16, 40, 0.7, True), (8, 400, 0.3, True), (4, 60, 0.7, False),
+                                                            (24, 60, 0.7, True)])
 def test_block_reduction_matches_reference(device, cpu_blocks, monkeypatch, tile_size, n, spread, skip_missed):
     from warpsky.ops import blend
 

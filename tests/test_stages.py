@@ -121,7 +121,7 @@ def test_sh_higher_k_than_degree(device):
 def _footprint_rule(m2, cn, opac, tx, ty, ts, width, height):
     """float64 twin of the binning rule: the minimum of q = d^T conic d over tile (tx, ty)'s
     pixel-centre rectangle, against the footprint level 2 ln(255 o) plus the kernel's margin."""
-    from warpsky.kernels.binning import FOOTPRINT_MARGIN
+    from warpsky.kernels.footprint import FOOTPRINT_MARGIN
 
     a, b, c = (float(v) for v in cn)
     mx, my = (float(v) for v in m2)

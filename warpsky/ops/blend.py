@@ -69,9 +69,9 @@ class _BlendTiles(torch.autograd.Function):
 #: 8.94 ms at 1M Gaussians, 1920x1080, H200, 2026-12-13 (tools/bench_raster.py --backward-block).
 FORWARD_BLOCK_MAX = 256
 BACKWARD_BLOCK_MAX = 32
-#: Skip the backward's 12-wide block reduction for Gaussians that no pixel of the block met,
-#: found by a 1-wide reduction first. Off until measured on a GPU (tools/bench_raster.py
-#: --skip-missed both); the tests check both paths on CPU blocks.
+#: Skip, in the backward, the 12-wide block reduction of a Gaussian whose footprint misses every
+#: pixel of the block (a block-uniform test, no reduction). Off until measured on a GPU
+#: (tools/bench_raster.py --skip-missed both); the tests check both paths on CPU blocks.
 SKIP_MISSED = False
 
 
