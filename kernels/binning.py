@@ -5,31 +5,23 @@ Pipeline (driven by ``warpsky.ops.binning``):
 1. ``count_tiles``: tiles touched per Gaussian (0 when culled);
 2. an inclusive prefix sum of the counts (``wp.utils.array_scan``) gives each Gaussian's end
    offset in the intersection list; the last entry is the list's length;
-3. ``emit_intersections``: one int64 key per (tile, Gaussian): tile id in the high 32 bits,
-   the float32 bit pattern of the (positive) depth in the low 32 bits, which sorts like the
-   depth itself; the value is the Gaussian's index;
-4. ``wp.utils.radix_sort_pairs`` over the bits in use only;
+3. ``emit_intersections``: one int64 key per (tile, Gaussian): the tile id above the low
+   ``depth_bits`` bits, which hold the float32 bit pattern of the (positive) depth minus the
+   smallest one in the frame (positive floats' bit patterns sort like the floats, so this is
+   exact); the value is the Gaussian's index;
+4. ``wp.utils.radix_sort_pairs`` over the bits in use only (depth range plus tile id: at
+   1M Gaussians in 1920x1080, depths 2-8, 38 bits and five 8-bit passes instead of 45 and six);
 5. ``tile_ranges``: [start, end) of each tile's run in the sorted list.
 
 Which tiles a Gaussian touches is decided exactly, not by a bounding square: a tile is listed
 when the Gaussian's footprint ellipse (``warpsky.kernels.footprint``) meets the rectangle of its
-pixel centres; the candidates are the tiles of the ellipse's axis-aligned box. On the benchmark
-scene (1M Gaussians, 1920x1080) this lists 0.51x the intersections of the opacity-aware square
-box the radius gives.
+pixel centres, found per row of tiles in closed form. On the benchmark scene (1M Gaussians,
+1920x1080) this lists 0.51x the intersections of the opacity-aware square box the radius gives.
 """
 
 import warp as wp
 
-from .footprint import footprint_box, footprint_level, touches_pixels
-
-
-@wp.func
-def touches_tile(mean: wp.vec2, conic: wp.vec3, level: float, tx: int, ty: int, tile_size: int, width: int,
-                 height: int) -> bool:
-    """True when the footprint meets a pixel-centre rectangle of tile (tx, ty) (clipped to the image)."""
-    x0 = tx * tile_size
-    y0 = ty * tile_size
-    return touches_pixels(mean, conic, level, x0, wp.min(x0 + tile_size, width), y0, wp.min(y0 + tile_size, height))
+from .footprint import footprint_level, footprint_rows, row_span
 
 
 @wp.kernel
@@ -53,12 +45,11 @@ def count_tiles(
     mean = means2d[i]
     conic = conics[i]
     level = footprint_level(opacities[i])
-    box = footprint_box(mean, conic, level, int(radii[i]), tile_size, tiles_x, tiles_y)
+    rows = footprint_rows(mean, conic, level, int(radii[i]), tile_size, tiles_y)
     n = int(0)
-    for ty in range(box[2], box[3]):
-        for tx in range(box[0], box[1]):
-            if touches_tile(mean, conic, level, tx, ty, tile_size, width, height):
-                n += 1
+    for ty in range(rows[0], rows[1]):
+        span = row_span(mean, conic, level, ty, tile_size, width, height)
+        n += wp.max(span[1] - span[0], 0)
     counts[i] = n
 
 
@@ -69,6 +60,8 @@ def emit_intersections(
     opacities: wp.array(dtype=float),
     radii: wp.array(dtype=wp.int32),
     depth_bits: wp.array(dtype=wp.int32),
+    min_depth_bits: int,
+    depth_key_bits: int,
     ends: wp.array(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
     tile_size: int,
@@ -87,21 +80,23 @@ def emit_intersections(
     mean = means2d[i]
     conic = conics[i]
     level = footprint_level(opacities[i])
-    box = footprint_box(mean, conic, level, int(radii[i]), tile_size, tiles_x, tiles_y)
+    rows = footprint_rows(mean, conic, level, int(radii[i]), tile_size, tiles_y)
     k = ends[i] - counts[i]
-    low = wp.int64(depth_bits[i])
-    for ty in range(box[2], box[3]):
-        for tx in range(box[0], box[1]):
-            if touches_tile(mean, conic, level, tx, ty, tile_size, width, height):
-                keys[k] = (wp.int64(ty * tiles_x + tx) << wp.int64(32)) | low
-                values[k] = wp.int32(i)
-                k += 1
+    low = wp.int64(depth_bits[i] - min_depth_bits)
+    shift = wp.int64(depth_key_bits)
+    for ty in range(rows[0], rows[1]):
+        span = row_span(mean, conic, level, ty, tile_size, width, height)
+        for tx in range(span[0], span[1]):
+            keys[k] = (wp.int64(ty * tiles_x + tx) << shift) | low
+            values[k] = wp.int32(i)
+            k += 1
 
 
 @wp.kernel
 def tile_ranges(
     keys: wp.array(dtype=wp.int64),
     count: int,
+    depth_key_bits: int,
     ranges: wp.array2d(dtype=wp.int32),
 ):
     """``ranges[t]`` = [start, end) of tile ``t`` in the sorted keys; untouched tiles keep (0, 0).
@@ -109,11 +104,12 @@ def tile_ranges(
     Each entry is written by exactly one thread (the first or last of its run), so no atomics.
     """
     k = wp.tid()
-    tile = int(keys[k] >> wp.int64(32))
+    shift = wp.int64(depth_key_bits)
+    tile = int(keys[k] >> shift)
     if k == 0:
         ranges[tile, 0] = 0
     else:
-        prev = int(keys[k - 1] >> wp.int64(32))
+        prev = int(keys[k - 1] >> shift)
         if prev != tile:
             ranges[prev, 1] = k
             ranges[tile, 0] = k

@@ -17,7 +17,6 @@ used: see docs/architecture.md.
 
 import warp as wp
 
-from .footprint import footprint_level, touches_pixels
 from .projection import ALPHA_MIN
 
 ALPHA_MAX = 0.999
@@ -122,7 +121,6 @@ def blend_backward(
     tile_size: int,
     tiles_x: int,
     block: int,
-    skip_missed: int,
     out_t: wp.array(dtype=float),
     out_last: wp.array(dtype=wp.int32),
     v_rgb: wp.array(dtype=wp.vec3),
@@ -134,12 +132,11 @@ def blend_backward(
     pixels of a block before one atomic add per Gaussian into ``grads`` [N] (see GradVec).
 
     Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)`` where
-    ``block`` is ``tile_size^2`` (one block per image tile: the reduction spares the atomics on
-    Gaussians that many pixels share) or 1 (one pixel per block, no reduction: the CPU's choice).
+    ``block`` divides ``tile_size^2``, so that a block is part of one tile (the reduction spares
+    the atomics on Gaussians that many pixels share), or is 1 (one pixel per block, no
+    reduction: the CPU's choice).
     All threads of a block walk the tile's list together from the block's deepest last index,
-    so every thread reaches each cooperative reduction. With ``skip_missed`` the block skips a
-    Gaussian whose footprint misses all of its pixels (``warpsky.kernels.footprint``: the same
-    arithmetic in every thread, so the branch is block-uniform and needs no reduction).
+    so every thread reaches each cooperative reduction.
     """
     blk, lane = wp.tid()
     pix = pixel_of(blk * block + lane, tile_size, tiles_x)
@@ -160,16 +157,6 @@ def blend_backward(
         g_alpha = v_alpha[p]
     block_last = wp.tile_max(wp.tile(last))[0]
     start = ranges[pix[2], 0]
-    # the block's pixels, within a rectangle: part of one tile row, else whole rows of the tile
-    first = pixel_of(blk * block, tile_size, tiles_x)
-    final = pixel_of(blk * block + block - 1, tile_size, tiles_x)
-    bx0 = first[0]
-    bx1 = final[0] + 1
-    if final[1] != first[1]:
-        bx0 = first[0] - (first[0] % tile_size)
-        bx1 = bx0 + tile_size
-    bx1 = wp.min(bx1, width)
-    by1 = wp.min(final[1] + 1, height)
     px = float(x) + 0.5
     py = float(y) + 0.5
 
@@ -179,9 +166,6 @@ def blend_backward(
     for step in range(block_last - start + 1):
         k = block_last - step
         g = gauss_ids[k]
-        if skip_missed != 0:
-            if not touches_pixels(means2d[g], conics[g], footprint_level(opacities[g]), bx0, bx1, first[1], by1):
-                continue
         d = GradVec()
         if k <= last:
             s = gaussian_sigma(means2d[g], conics[g], px, py)

@@ -1,11 +1,12 @@
 """The footprint of a projected Gaussian: the pixels where the blend can draw it.
 
 The blend skips a pixel where ``o * exp(-q / 2) < 1/255``, q being the Mahalanobis form
-``d^T conic d`` of the pixel centre's offset d from the mean, so a Gaussian of opacity o draws
-only inside the ellipse ``q <= 2 ln(255 o)``. Binning lists a Gaussian in the tiles whose pixel
-centres that ellipse meets, and the blend backward skips, for a whole block, a Gaussian that
-misses the block's pixels. The level carries a small margin so that float rounding never drops a
-pixel the blend would draw.
+``d^T conic d`` of the pixel centre's offset d = (dx, dy) from the mean, so a Gaussian of
+opacity o draws only inside the ellipse ``q <= 2 ln(255 o)``. Binning lists a Gaussian in the
+tiles whose pixel centres that ellipse meets. Per row of tiles this is one run of tiles: the
+ellipse cut to the row's band of pixel-centre heights is convex, so the tiles it meets are those
+whose pixel-centre columns overlap its x-extent, found in closed form. The level carries a small
+margin so that float rounding never drops a pixel the blend would draw.
 """
 
 import warp as wp
@@ -24,53 +25,50 @@ def footprint_level(opacity: float) -> float:
 
 
 @wp.func
-def footprint_box(mean: wp.vec2, conic: wp.vec3, level: float, radius: int, tile_size: int, tiles_x: int,
-                  tiles_y: int) -> wp.vec4i:
-    """Tiles [x0, x1) x [y0, y1) of the footprint ellipse's axis-aligned box (half-extents
-    sqrt(level * Sigma_xx), sqrt(level * Sigma_yy) px, at most ``radius``)."""
+def footprint_rows(mean: wp.vec2, conic: wp.vec3, level: float, radius: int, tile_size: int, tiles_y: int) -> wp.vec2i:
+    """Tile rows [y0, y1) of the footprint's vertical extent, half-height
+    sqrt(level * Sigma_yy) px (at most ``radius``)."""
     det = conic[0] * conic[2] - conic[1] * conic[1]
-    r = float(radius)
-    ex = wp.min(wp.sqrt(level * conic[2] / det), r)
-    ey = wp.min(wp.sqrt(level * conic[0] / det), r)
+    ey = wp.min(wp.sqrt(level * conic[0] / det), float(radius))
     ts = float(tile_size)
-    x0 = wp.clamp(int(wp.floor((mean[0] - ex) / ts)), 0, tiles_x)
-    x1 = wp.clamp(int(wp.floor((mean[0] + ex) / ts)) + 1, 0, tiles_x)
     y0 = wp.clamp(int(wp.floor((mean[1] - ey) / ts)), 0, tiles_y)
     y1 = wp.clamp(int(wp.floor((mean[1] + ey) / ts)) + 1, 0, tiles_y)
-    return wp.vec4i(x0, x1, y0, y1)
+    return wp.vec2i(y0, y1)
 
 
 @wp.func
-def edge_min(conic: wp.vec3, d_fixed: float, lo: float, hi: float, fixed_is_x: bool) -> float:
-    """Minimum of q over one edge of a rectangle: the offset along one axis is ``d_fixed``,
-    the other runs over [lo, hi]."""
+def row_span(mean: wp.vec2, conic: wp.vec3, level: float, ty: int, tile_size: int, width: int, height: int) -> wp.vec2i:
+    """Tiles [x0, x1) of tile row ``ty`` that the footprint meets (x1 <= x0 when none).
+
+    The band is the row's pixel-centre heights [ty ts + 0.5, min((ty + 1) ts, height) - 0.5].
+    For a height offset dy the ellipse spans dx in (-b dy -+ sqrt(a level - det dy^2)) / a; its
+    left edge is convex and its right edge concave in dy, with their extremes at the ellipse's
+    leftmost and rightmost points (dy = +-b ex / c), so the band's x-extent is each edge at that
+    height clamped into the band. A tile is met when its pixel-centre columns overlap it.
+    """
     a = conic[0]
     b = conic[1]
     c = conic[2]
-    q = float(0.0)
-    if fixed_is_x:
-        dy = wp.clamp(-b * d_fixed / c, lo, hi)
-        q = a * d_fixed * d_fixed + 2.0 * b * d_fixed * dy + c * dy * dy
-    else:
-        dx = wp.clamp(-b * d_fixed / a, lo, hi)
-        q = a * dx * dx + 2.0 * b * dx * d_fixed + c * d_fixed * d_fixed
-    return q
-
-
-@wp.func
-def touches_pixels(mean: wp.vec2, conic: wp.vec3, level: float, x0: int, x1: int, y0: int, y1: int) -> bool:
-    """True when some point of the rectangle spanned by the centres of pixels [x0, x1) x [y0, y1)
-    has q <= ``level`` (the rectangle must hold at least one pixel).
-
-    q is convex, so its minimum over the rectangle is 0 when the mean lies inside, else on one
-    of the four edges (each a 1-D quadratic, minimised in closed form and clamped).
-    """
-    lx = float(x0) + 0.5 - mean[0]
-    hx = float(x1) - 0.5 - mean[0]
-    ly = float(y0) + 0.5 - mean[1]
-    hy = float(y1) - 0.5 - mean[1]
-    if lx <= 0.0 and hx >= 0.0 and ly <= 0.0 and hy >= 0.0:
-        return True
-    q = wp.min(edge_min(conic, lx, ly, hy, True), edge_min(conic, hx, ly, hy, True))
-    q = wp.min(q, wp.min(edge_min(conic, ly, lx, hx, False), edge_min(conic, hy, lx, hx, False)))
-    return q <= level
+    det = a * c - b * b
+    ts = float(tile_size)
+    lo = float(ty * tile_size) + 0.5 - mean[1]
+    hi = float(wp.min((ty + 1) * tile_size, height)) - 0.5 - mean[1]
+    ey = wp.sqrt(level * a / det)
+    lo = wp.max(lo, -ey)
+    hi = wp.min(hi, ey)
+    if lo > hi:
+        return wp.vec2i(0, 0)
+    ex = wp.sqrt(level * c / det)
+    dy_left = wp.clamp(b * ex / c, lo, hi)
+    dy_right = wp.clamp(-b * ex / c, lo, hi)
+    x_min = mean[0] + (-b * dy_left - wp.sqrt(wp.max(a * level - det * dy_left * dy_left, 0.0))) / a
+    x_max = mean[0] + (-b * dy_right + wp.sqrt(wp.max(a * level - det * dy_right * dy_right, 0.0))) / a
+    # pixel-centre columns of the image: 0.5 .. width - 0.5
+    x_min = wp.max(x_min, 0.5)
+    x_max = wp.min(x_max, float(width) - 0.5)
+    if x_min > x_max:
+        return wp.vec2i(0, 0)
+    # first tile whose last centre (tx + 1) ts - 0.5 >= x_min; last whose first centre tx ts + 0.5 <= x_max
+    x0 = int(wp.ceil((x_min + 0.5) / ts)) - 1
+    x1 = int(wp.floor((x_max - 0.5) / ts)) + 1
+    return wp.vec2i(x0, x1)

@@ -63,12 +63,8 @@ def cpu_blocks():
     wp.config.enable_cpu_blocks = old
 
 
-@pytest.mark.parametrize("tile_size,n,spread,skip_missed", [(16, 40, 0.7, True), (8, 400, 0.3, True), (4, 60, 0.7, False),
-                                                            (24, 60, 0.7, True)])
-def test_block_reduction_matches_reference(device, cpu_blocks, monkeypatch, tile_size, n, spread, skip_missed):
-    from warpsky.ops import blend
-
-    monkeypatch.setattr(blend, "SKIP_MISSED", skip_missed)
+@pytest.mark.parametrize("tile_size,n,spread", [(16, 40, 0.7), (8, 400, 0.3), (4, 60, 0.7), (24, 60, 0.7)])
+def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spread):
     scene = random_scene(n=n, width=37, height=29, seed=n, spread=spread, background="color", device=device)
     scene.kwargs["tile_size"] = tile_size
     out_w, out_r, g_w, g_r, _ = render_both(scene)

@@ -170,6 +170,9 @@ def test_binning_matches_brute_force(device, anisotropic):
         assert got == want, f"tile {t}"
         total += len(want)
     assert bins.num_intersections == total > 80
+    # the sort orders the depth range's bits and the tile id's, no more
+    bits = z[radii > 0].contiguous().view(torch.int32)
+    assert bins.sort_bits == int(bits.max() - bits.min()).bit_length() + 4  # 15 tiles: 4 bits
 
 
 def test_binning_keeps_every_drawn_pixel(device):

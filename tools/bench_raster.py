@@ -141,15 +141,14 @@ def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict
         out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True))))
         out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], list(box["g"]))))
     times = {k: statistics.median(v[1:]) for k, v in out.items()}
-    times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].tiles_x * box["b"].tiles_y, device, repeats)
+    times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].sort_bits, device, repeats)
     return times
 
 
-def sort_time(count: int, n_tiles: int, device, repeats: int) -> float:
-    """Median ms of the radix sort alone on ``count`` random (tile, depth) keys of the same width."""
+def sort_time(count: int, end_bit: int, device, repeats: int) -> float:
+    """Median ms of the radix sort alone on ``count`` random keys of ``end_bit`` bits."""
     import warp as wp
 
-    end_bit = 32 + max(1, (n_tiles - 1).bit_length())
     timer = Timer(device)
     src = torch.randint(0, 2**end_bit, (count,), dtype=torch.int64, device=device)
     keys = torch.empty(2 * count, dtype=torch.int64, device=device)
@@ -192,27 +191,23 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true", help="also time each stage alone")
     ap.add_argument("--backward-block", type=int, nargs="+", default=None,
                     help="compare limits on the backward's CUDA block size (threads); the first is kept")
-    ap.add_argument("--skip-missed", choices=["on", "off", "both"], default=None,
-                    help="compare the backward with and without its any-pixel-hit check")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
     print(line)
-    if args.stages or args.backward_block or args.skip_missed:
+    if args.stages or args.backward_block:
         from warpsky.ops import blend
 
         blocks = args.backward_block or [blend.BACKWARD_BLOCK_MAX]
-        skips = {None: [blend.SKIP_MISSED], "on": [True], "off": [False], "both": [True, False]}[args.skip_missed]
         for spec in args.sizes:
             width, height, n = (int(v) for v in spec.split("x"))
             params, viewmat, K = bench_scene(n, width, height, device)
             for limit in blocks:
-                for skip in skips:
-                    blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = limit, skip
-                    times = stage_times(params, viewmat, K, width, height, device, args.repeats)
-                    print(f"stages {spec} backward block <= {limit}, skip_missed {skip}: "
-                          + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
-        blend.BACKWARD_BLOCK_MAX, blend.SKIP_MISSED = blocks[0], skips[0]
+                blend.BACKWARD_BLOCK_MAX = limit
+                times = stage_times(params, viewmat, K, width, height, device, args.repeats)
+                print(f"stages {spec} backward block <= {limit}: "
+                      + ", ".join(f"{k} {v:.2f} ms" for k, v in times.items()), flush=True)
+        blend.BACKWARD_BLOCK_MAX = blocks[0]
     print(HEADER)
     rows = run(args.sizes, device, args.warmup, args.repeats)
     if not args.no_append:

@@ -26,6 +26,8 @@ class TileBins:
     tiles_x: int
     tiles_y: int
     tile_size: int
+    sort_bits: int = 0
+    """Key bits the radix sort ordered (depth range plus tile id)."""
 
     @property
     def num_intersections(self) -> int:
@@ -38,9 +40,9 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
     means2d [N,2] [px], conics [N,3] [1/px^2], opacities [N], radii [N] int32 (0: culled),
     depths [N] (positive where radius > 0). A Gaussian is listed in the tiles its footprint
     ellipse touches (see ``warpsky.kernels.binning``), the pixels where the blend can draw it.
-    The one host sync
-    of a frame happens here: the intersection count (the last prefix sum) is read back to size
-    the key buffers (2x count, as the radix sort needs). Everything else stays on the device.
+    The one host sync of a frame happens here: the intersection count (the last prefix sum) and
+    the range of the visible depths' bit patterns are read back together, to size the key
+    buffers (2x count, as the radix sort needs) and the sort. Everything else stays on the device.
     """
     dev = means2d.device
     wdev = warp_device(dev)
@@ -63,20 +65,24 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
         wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_conics, w_opacities, w_radii, *grid],
                   outputs=[to_warp(counts)], device=wdev)
         wp.utils.array_scan(to_warp(counts), to_warp(ends), inclusive=True)
-    total = int(ends[-1].item())  # the frame's one host sync
+    depth_bits = depths.detach().contiguous().view(torch.int32)
+    visible = radii > 0
+    lowest = torch.where(visible, depth_bits, torch.iinfo(torch.int32).max).min()
+    highest = torch.where(visible, depth_bits, 0).max()
+    total, lowest, highest = torch.stack([ends[-1], lowest, highest]).tolist()  # the frame's one host sync
     if total == 0:
         return empty
+    depth_key_bits = max(1, (highest - lowest).bit_length())
+    sort_bits = depth_key_bits + max(1, (n_tiles - 1).bit_length())
     keys = torch.empty(2 * total, dtype=torch.int64, device=dev)
     ids = torch.empty(2 * total, dtype=torch.int32, device=dev)
     w_keys = to_warp(keys)
-    depth_bits = depths.detach().contiguous().view(torch.int32)
     with on_stream(dev):
         wp.launch(K.emit_intersections, dim=n,
-                  inputs=[w_means2d, w_conics, w_opacities, w_radii, to_warp(depth_bits), to_warp(ends),
-                          to_warp(counts), *grid],
+                  inputs=[w_means2d, w_conics, w_opacities, w_radii, to_warp(depth_bits), lowest, depth_key_bits,
+                          to_warp(ends), to_warp(counts), *grid],
                   outputs=[w_keys, to_warp(ids)], device=wdev)
-        # Sort only the bits in use: 32 of depth, and as many as the largest tile id needs.
-        end_bit = 32 + max(1, (n_tiles - 1).bit_length())
-        wp.utils.radix_sort_pairs(w_keys, to_warp(ids), total, begin_bit=0, end_bit=end_bit)
-        wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total], outputs=[to_warp(ranges)], device=wdev)
-    return TileBins(ranges, ids[:total], tiles_x, tiles_y, tile_size)
+        wp.utils.radix_sort_pairs(w_keys, to_warp(ids), total, begin_bit=0, end_bit=sort_bits)
+        wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total, depth_key_bits], outputs=[to_warp(ranges)],
+                  device=wdev)
+    return TileBins(ranges, ids[:total], tiles_x, tiles_y, tile_size, sort_bits)

@@ -52,7 +52,7 @@ class _BlendTiles(torch.autograd.Function):
                     blend_backward, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
                     inputs=[
                         *_common_inputs(bins, means2d, conics, colors, opacities, depths, width, height),
-                        block, int(SKIP_MISSED and block > 1), to_warp(t_final), to_warp(last),
+                        block, to_warp(t_final), to_warp(last),
                         to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]), to_warp(packed, GradVec),
                     ],
                     device=warp_device(dev), block_dim=block,
@@ -66,13 +66,13 @@ class _BlendTiles(torch.autograd.Function):
 #: 1,024 threads asks for more registers than the backward may have ("too many resources
 #: requested", seen on an H200). For the backward, blocks of one warp (32 threads: 8 atomic
 #: adds per Gaussian and 16x16 tile) beat whole-tile blocks: blend backward 6.97 ms against
-#: 8.94 ms at 1M Gaussians, 1920x1080, H200, 2026-12-13 (tools/bench_raster.py --backward-block).
+#: 8.94 ms at 1M Gaussians, 1920x1080, H200, 2026-12-13 (tools/bench_raster.py --backward-block);
+#: after exact binning, 4.20 ms (32) against 4.85 (64), 6.70 (256) and 90.4 (1: no reduction,
+#: an atomic add per pixel) on an H100. Skipping, per block, Gaussians whose footprint misses
+#: the block's pixels was tried and measured slower (4.93 ms with block 32): nearly every
+#: listed Gaussian meets some pixel of a 16x2 block once binning is exact.
 FORWARD_BLOCK_MAX = 256
 BACKWARD_BLOCK_MAX = 32
-#: Skip, in the backward, the 12-wide block reduction of a Gaussian whose footprint misses every
-#: pixel of the block (a block-uniform test, no reduction). Off until measured on a GPU
-#: (tools/bench_raster.py --skip-missed both); the tests check both paths on CPU blocks.
-SKIP_MISSED = False
 
 
 def _cuda_block(per_tile: int, limit: int) -> int:
