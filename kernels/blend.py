@@ -15,6 +15,8 @@ generated adjoint of the forward loop is silently wrong (loop-carried ``T``), so
 used: see docs/architecture.md.
 """
 
+import functools
+
 import warp as wp
 
 from .projection import ALPHA_MIN
@@ -103,108 +105,117 @@ def blend_forward(
 
 #: Per-Gaussian gradients of the blend, packed so that one block reduction and one atomic add
 #: per (tile, Gaussian) carry them all: [0:2] means2d, [2:5] conic, [5:8] colour, [8] opacity,
-#: [9] depth, [10:12] |means2d| summed per pixel (absgrad).
-GradVec = wp.types.vector(length=12, dtype=float)
+#: and in the full variant [9] depth and [10:12] |means2d| summed per pixel (absgrad).
+CORE_GRADS = 9
+FULL_GRADS = 12
 
 
-@wp.kernel
-def blend_backward(
-    ranges: wp.array2d(dtype=wp.int32),
-    gauss_ids: wp.array(dtype=wp.int32),
-    means2d: wp.array(dtype=wp.vec2),
-    conics: wp.array(dtype=wp.vec3),
-    colors: wp.array(dtype=wp.vec3),
-    opacities: wp.array(dtype=float),
-    depths: wp.array(dtype=float),
-    width: int,
-    height: int,
-    tile_size: int,
-    tiles_x: int,
-    block: int,
-    out_t: wp.array(dtype=float),
-    out_last: wp.array(dtype=wp.int32),
-    v_rgb: wp.array(dtype=wp.vec3),
-    v_alpha: wp.array(dtype=float),
-    v_depth: wp.array(dtype=float),
-    grads: wp.array(dtype=GradVec),
-):
-    """Gradients of one pixel's premultiplied rgb, alpha = 1 - T and depth, summed over the
-    pixels of a block before one atomic add per Gaussian into ``grads`` [N] (see GradVec).
+@functools.cache
+def blend_backward(full: bool):
+    """The backward kernel and its packed gradient type (see CORE_GRADS/FULL_GRADS): ``full``
+    also carries the depth output's gradient and the absgrad sums; without it (depth unused,
+    no absgrad) the kernel neither reads depths nor reduces those three values."""
+    grad_vec = wp.types.vector(length=FULL_GRADS if full else CORE_GRADS, dtype=float)
 
-    Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)`` where
-    ``block`` divides ``tile_size^2``, so that a block is part of one tile (the reduction spares
-    the atomics on Gaussians that many pixels share), or is 1 (one pixel per block, no
-    reduction: the CPU's choice).
-    All threads of a block walk the tile's list together from the block's deepest last index,
-    so every thread reaches each cooperative reduction.
-    """
-    blk, lane = wp.tid()
-    pix = pixel_of(blk * block + lane, tile_size, tiles_x)
-    x = pix[0]
-    y = pix[1]
-    inside = x < width and y < height
-    last = int(-1)
-    t_final = float(1.0)
-    g_rgb = wp.vec3(0.0, 0.0, 0.0)
-    g_depth = float(0.0)
-    g_alpha = float(0.0)
-    if inside:
-        p = y * width + x
-        last = int(out_last[p])
-        t_final = out_t[p]
-        g_rgb = v_rgb[p]
-        g_depth = v_depth[p]
-        g_alpha = v_alpha[p]
-    block_last = wp.tile_max(wp.tile(last))[0]
-    start = ranges[pix[2], 0]
-    px = float(x) + 0.5
-    py = float(y) + 0.5
+    @wp.kernel(module="unique")
+    def blend_backward_kernel(
+        ranges: wp.array2d(dtype=wp.int32),
+        gauss_ids: wp.array(dtype=wp.int32),
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        colors: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        depths: wp.array(dtype=float),
+        width: int,
+        height: int,
+        tile_size: int,
+        tiles_x: int,
+        block: int,
+        out_t: wp.array(dtype=float),
+        out_last: wp.array(dtype=wp.int32),
+        v_rgb: wp.array(dtype=wp.vec3),
+        v_alpha: wp.array(dtype=float),
+        v_depth: wp.array(dtype=float),
+        grads: wp.array(dtype=grad_vec),
+    ):
+        """Gradients of one pixel's premultiplied rgb, alpha = 1 - T (and depth), summed over
+        the pixels of a block before one atomic add per Gaussian into ``grads`` [N].
 
-    t = t_final
-    behind_rgb = wp.vec3(0.0, 0.0, 0.0)  # sum over later Gaussians j of w_j c_j
-    behind_depth = float(0.0)
-    for step in range(block_last - start + 1):
-        k = block_last - step
-        g = gauss_ids[k]
-        d = GradVec()
-        if k <= last:
-            s = gaussian_sigma(means2d[g], conics[g], px, py)
-            gauss = wp.exp(-s[0])
-            raw = opacities[g] * gauss
-            alpha = wp.min(ALPHA_MAX, raw)
-            if s[0] >= 0.0 and alpha >= ALPHA_MIN:
-                one_minus = 1.0 - alpha
-                t = t / one_minus  # transmittance in front of Gaussian g
-                w = alpha * t
-                c = colors[g]
-                z = depths[g]
-                v_a = (
-                    wp.dot(g_rgb, t * c - behind_rgb / one_minus)
-                    + g_depth * (t * z - behind_depth / one_minus)
-                    + g_alpha * t_final / one_minus
-                )
-                behind_rgb = behind_rgb + w * c
-                behind_depth = behind_depth + w * z
-                v_c = w * g_rgb
-                d[5] = v_c[0]
-                d[6] = v_c[1]
-                d[7] = v_c[2]
-                d[9] = w * g_depth
-                if raw <= ALPHA_MAX:
-                    v_sigma = -alpha * v_a
-                    dx = s[1]
-                    dy = s[2]
-                    cn = conics[g]
-                    v_mx = v_sigma * (cn[0] * dx + cn[1] * dy)
-                    v_my = v_sigma * (cn[1] * dx + cn[2] * dy)
-                    d[0] = v_mx
-                    d[1] = v_my
-                    d[2] = v_sigma * 0.5 * dx * dx
-                    d[3] = v_sigma * dx * dy
-                    d[4] = v_sigma * 0.5 * dy * dy
-                    d[8] = gauss * v_a
-                    d[10] = wp.abs(v_mx)
-                    d[11] = wp.abs(v_my)
-        total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
-        if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
-            wp.atomic_add(grads, g, total)
+        Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)`` where
+        ``block`` divides ``tile_size^2``, so that a block is part of one tile (the reduction
+        spares the atomics on Gaussians that many pixels share), or is 1 (one pixel per block,
+        no reduction: the CPU's choice). All threads of a block walk the tile's list together
+        from the block's deepest last index, so every thread reaches each cooperative reduction.
+        """
+        blk, lane = wp.tid()
+        pix = pixel_of(blk * block + lane, tile_size, tiles_x)
+        x = pix[0]
+        y = pix[1]
+        inside = x < width and y < height
+        last = int(-1)
+        t_final = float(1.0)
+        g_rgb = wp.vec3(0.0, 0.0, 0.0)
+        g_depth = float(0.0)
+        g_alpha = float(0.0)
+        if inside:
+            p = y * width + x
+            last = int(out_last[p])
+            t_final = out_t[p]
+            g_rgb = v_rgb[p]
+            g_alpha = v_alpha[p]
+            if wp.static(full):
+                g_depth = v_depth[p]
+        block_last = wp.tile_max(wp.tile(last))[0]
+        start = ranges[pix[2], 0]
+        px = float(x) + 0.5
+        py = float(y) + 0.5
+
+        t = t_final
+        behind_rgb = wp.vec3(0.0, 0.0, 0.0)  # sum over later Gaussians j of w_j c_j
+        behind_depth = float(0.0)
+        for step in range(block_last - start + 1):
+            k = block_last - step
+            g = gauss_ids[k]
+            d = grad_vec()
+            if k <= last:
+                cn = conics[g]
+                s = gaussian_sigma(means2d[g], cn, px, py)
+                gauss = wp.exp(-s[0])
+                raw = opacities[g] * gauss
+                alpha = wp.min(ALPHA_MAX, raw)
+                if s[0] >= 0.0 and alpha >= ALPHA_MIN:
+                    one_minus = 1.0 - alpha
+                    t = t / one_minus  # transmittance in front of Gaussian g
+                    w = alpha * t
+                    c = colors[g]
+                    v_a = wp.dot(g_rgb, t * c - behind_rgb / one_minus) + g_alpha * t_final / one_minus
+                    behind_rgb = behind_rgb + w * c
+                    if wp.static(full):
+                        z = depths[g]
+                        v_a += g_depth * (t * z - behind_depth / one_minus)
+                        behind_depth = behind_depth + w * z
+                        d[9] = w * g_depth
+                    v_c = w * g_rgb
+                    d[5] = v_c[0]
+                    d[6] = v_c[1]
+                    d[7] = v_c[2]
+                    if raw <= ALPHA_MAX:
+                        v_sigma = -alpha * v_a
+                        dx = s[1]
+                        dy = s[2]
+                        v_mx = v_sigma * (cn[0] * dx + cn[1] * dy)
+                        v_my = v_sigma * (cn[1] * dx + cn[2] * dy)
+                        d[0] = v_mx
+                        d[1] = v_my
+                        d[2] = v_sigma * 0.5 * dx * dx
+                        d[3] = v_sigma * dx * dy
+                        d[4] = v_sigma * 0.5 * dy * dy
+                        d[8] = gauss * v_a
+                        if wp.static(full):
+                            d[10] = wp.abs(v_mx)
+                            d[11] = wp.abs(v_my)
+            total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
+            if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
+                wp.atomic_add(grads, g, total)
+
+    return blend_backward_kernel, grad_vec

@@ -10,10 +10,11 @@ from warpsky import reference
 from gaussian_scenes import Scene
 
 
-def render_both(scene: Scene, seed: int = 123):
+def render_both(scene: Scene, seed: int = 123, with_depth: bool = True):
     """Render ``scene`` with warpsky (float32) and the reference (float64, CPU), backpropagate
-    the same random cotangent through rgb, alpha and depth, and return both sets of outputs
-    and gradients as float64 CPU tensors: (out_warp, out_ref, grads_warp, grads_ref, meta)."""
+    the same random cotangent through rgb, alpha and (unless ``with_depth`` is False, which
+    leaves the depth output out of the loss) depth, and return both sets of outputs and
+    gradients as float64 CPU tensors: (out_warp, out_ref, grads_warp, grads_ref, meta)."""
     sw = scene.to(torch.float32, requires_grad=True)
     rgb, alpha, meta = warpsky.rasterize(*sw.args(), **sw.options())
     sr = scene.to(torch.float64, requires_grad=True, device="cpu")
@@ -22,8 +23,9 @@ def render_both(scene: Scene, seed: int = 123):
     g = torch.Generator().manual_seed(seed)
     cot = [torch.randn(t.shape, generator=g, dtype=torch.float64) for t in (r_rgb, r_alpha, r_depth)]
     out_w = (rgb, alpha, meta["depth"])
-    loss_w = sum((o * c.to(o.device, torch.float32)).sum() for o, c in zip(out_w, cot))
-    loss_r = sum((o * c).sum() for o, c in zip((r_rgb, r_alpha, r_depth), cot))
+    used = 3 if with_depth else 2
+    loss_w = sum((o * c.to(o.device, torch.float32)).sum() for o, c in zip(out_w[:used], cot))
+    loss_r = sum((o * c).sum() for o, c in zip((r_rgb, r_alpha, r_depth)[:used], cot))
     params_w, params_r = sw.params(), sr.params()
     grads_w = dict(zip(params_w, torch.autograd.grad(loss_w, list(params_w.values()), allow_unused=True)))
     grads_r = dict(zip(params_r, torch.autograd.grad(loss_r, list(params_r.values()), allow_unused=True)))

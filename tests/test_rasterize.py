@@ -9,9 +9,10 @@ from gaussian_scenes import random_scene
 
 @pytest.mark.parametrize("sh_degree", [None, 0, 1, 2, 3])
 @pytest.mark.parametrize("background", [None, "color", "image"])
-def test_matches_reference(device, sh_degree, background):
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_matches_reference(device, sh_degree, background, with_depth):
     scene = random_scene(n=40, width=37, height=29, seed=sh_degree or 0, sh_degree=sh_degree, background=background, device=device)
-    out_w, out_r, g_w, g_r, _ = render_both(scene)
+    out_w, out_r, g_w, g_r, _ = render_both(scene, with_depth=with_depth)
     assert_forward_close(out_w, out_r, atol=1e-4)
     assert_grads_close(g_w, g_r, rtol=1e-3)
 
@@ -63,11 +64,14 @@ def cpu_blocks():
     wp.config.enable_cpu_blocks = old
 
 
-@pytest.mark.parametrize("tile_size,n,spread", [(16, 40, 0.7), (8, 400, 0.3), (4, 60, 0.7), (24, 60, 0.7)])
-def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spread):
+@pytest.mark.parametrize("tile_size,n,spread,with_depth", [(16, 40, 0.7, True), (8, 400, 0.3, True), (4, 60, 0.7, True),
+                                                           (24, 60, 0.7, True), (16, 40, 0.7, False), (8, 400, 0.3, False)])
+def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spread, with_depth):
+    """Both backward variants (with the depth output in the loss, and without: the kernel
+    that neither reads depths nor reduces their gradient) against the reference."""
     scene = random_scene(n=n, width=37, height=29, seed=n, spread=spread, background="color", device=device)
     scene.kwargs["tile_size"] = tile_size
-    out_w, out_r, g_w, g_r, _ = render_both(scene)
+    out_w, out_r, g_w, g_r, _ = render_both(scene, with_depth=with_depth)
     assert_forward_close(out_w, out_r)
     assert_grads_close(g_w, g_r)
 

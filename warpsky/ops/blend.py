@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from warpsky.kernels.blend import GradVec, blend_backward, blend_forward
+from warpsky.kernels.blend import CORE_GRADS, FULL_GRADS, blend_backward, blend_forward
 
 from .binning import TileBins
 from .interop import on_stream, to_warp, warp_device
@@ -32,6 +32,7 @@ class _BlendTiles(torch.autograd.Function):
         ctx.bins = bins
         ctx.size = (width, height)
         ctx.grad_sink = grad_sink
+        ctx.set_materialize_grads(False)  # an unused depth output comes back as None
         alpha = 1.0 - t_final
         return rgb.view(height, width, 3), alpha.view(height, width, 1), depth.view(height, width, 1)
 
@@ -42,24 +43,29 @@ class _BlendTiles(torch.autograd.Function):
         width, height = ctx.size
         dev = means2d.device
         n_pix = width * height
-        packed = torch.zeros(means2d.shape[0], 12, device=dev)  # layout: kernels.blend.GradVec
-        if bins.num_intersections:
+        # the depth output's gradient and absgrad only when asked for (kernels.blend.FULL_GRADS)
+        full = v_depth is not None or ctx.grad_sink is not None
+        kernel, grad_vec = blend_backward(full)
+        packed = torch.zeros(means2d.shape[0], FULL_GRADS if full else CORE_GRADS, device=dev)
+        if bins.num_intersections and (v_rgb is not None or v_alpha is not None or v_depth is not None):
             per_tile = bins.tile_size * bins.tile_size
             block = _reduction_block(dev, per_tile)
-            cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev), _cotangent(v_depth, n_pix, None, dev)]
+            cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev),
+                   _cotangent(v_depth if full else None, n_pix, None, dev)]
             with on_stream(dev):
                 wp.launch_tiled(
-                    blend_backward, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
+                    kernel, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
                     inputs=[
                         *_common_inputs(bins, means2d, conics, colors, opacities, depths, width, height),
                         block, to_warp(t_final), to_warp(last),
-                        to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]), to_warp(packed, GradVec),
+                        to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]), to_warp(packed, grad_vec),
                     ],
                     device=warp_device(dev), block_dim=block,
                 )
         if ctx.grad_sink is not None:
             ctx.grad_sink["means2d_absgrad"] = packed[:, 10:12]
-        return packed[:, 0:2], packed[:, 2:5], packed[:, 5:8], packed[:, 8], packed[:, 9], None, None, None, None
+        v_depths = packed[:, 9] if v_depth is not None else None
+        return packed[:, 0:2], packed[:, 2:5], packed[:, 5:8], packed[:, 8], v_depths, None, None, None, None
 
 
 #: Most threads per CUDA block of the forward and of the backward. A 32x32 tile as one block of
