@@ -9,7 +9,7 @@ import warp as wp
 
 from warpsky.kernels import binning as K
 
-from .interop import on_stream, to_warp, warp_device
+from .interop import on_stream, to_warp, to_warp_array, warp_device
 
 
 @dataclass
@@ -64,7 +64,7 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
     with on_stream(dev):
         wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_conics, w_opacities, w_radii, *grid],
                   outputs=[to_warp(counts)], device=wdev)
-        wp.utils.array_scan(to_warp(counts), to_warp(ends), inclusive=True)
+        wp.utils.array_scan(to_warp_array(counts), to_warp_array(ends), inclusive=True)
     depth_bits = depths.detach().contiguous().view(torch.int32)
     visible = radii > 0
     lowest = torch.where(visible, depth_bits, torch.iinfo(torch.int32).max).min()
@@ -76,13 +76,14 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
     sort_bits = depth_key_bits + max(1, (n_tiles - 1).bit_length())
     keys = torch.empty(2 * total, dtype=torch.int64, device=dev)
     ids = torch.empty(2 * total, dtype=torch.int32, device=dev)
-    w_keys = to_warp(keys)
+    w_keys = to_warp_array(keys)
+    w_ids = to_warp_array(ids)
     with on_stream(dev):
         wp.launch(K.emit_intersections, dim=n,
                   inputs=[w_means2d, w_conics, w_opacities, w_radii, to_warp(depth_bits), lowest, depth_key_bits,
                           to_warp(ends), to_warp(counts), *grid],
-                  outputs=[w_keys, to_warp(ids)], device=wdev)
-        wp.utils.radix_sort_pairs(w_keys, to_warp(ids), total, begin_bit=0, end_bit=sort_bits)
+                  outputs=[w_keys, w_ids], device=wdev)
+        wp.utils.radix_sort_pairs(w_keys, w_ids, total, begin_bit=0, end_bit=sort_bits)
         wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total, depth_key_bits], outputs=[to_warp(ranges)],
                   device=wdev)
     return TileBins(ranges, ids[:total], tiles_x, tiles_y, tile_size, sort_bits)

@@ -30,7 +30,7 @@ import warp as wp
 from warpsky.cubemap_frame import FACE_BASES, FACE_NAMES, cubemap_directions, face_coords, face_of, face_point, texel_grid
 from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
 
-from .interop import on_stream, to_warp
+from .interop import on_stream, to_warp_array
 
 __all__ = ["FACE_BASES", "FACE_NAMES", "cubemap_directions", "cubemap_lookup", "cubemap_lookup_torch", "face_coords",
            "face_of", "face_point", "pad_cubemap"]
@@ -155,7 +155,7 @@ class _CubemapLookup(torch.autograd.Function):
 
 def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Tensor):
     """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float, out 2-d float."""
-    return to_warp(directions, wp.vec3), to_warp(cubemap, wp.float32), to_warp(out, wp.float32)
+    return to_warp_array(directions, wp.vec3), to_warp_array(cubemap, wp.float32), to_warp_array(out, wp.float32)
 
 
 def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor, validate: bool = True) -> torch.Tensor:

@@ -17,11 +17,18 @@ def warp_device(device: torch.device) -> wp.context.Device:
     return wp.device_from_torch(device)
 
 
-def to_warp(t: torch.Tensor, dtype=None) -> wp.array:
-    """A Warp view of ``t`` (made contiguous, detached); ``dtype`` a Warp vector type groups
-    the last dimension (e.g. [N,3] float32 -> wp.vec3 [N])."""
-    t = t.detach().contiguous()
-    return wp.from_torch(t, dtype=dtype) if dtype is not None else wp.from_torch(t)
+def to_warp(t: torch.Tensor, dtype=None):
+    """A Warp kernel argument viewing ``t`` (made contiguous, detached): the low-level array
+    descriptor, which costs half of a ``wp.array`` to make and to launch with (about 11 against
+    27 us here); ``dtype`` a Warp vector type groups the last dimension (e.g. [N,3] float32 ->
+    wp.vec3 [N]). Like a torch op's, the view is valid for work queued on torch's stream."""
+    return wp.from_torch(t.detach().contiguous(), dtype=dtype, return_ctype=True)
+
+
+def to_warp_array(t: torch.Tensor, dtype=None) -> wp.array:
+    """A ``wp.array`` view of ``t`` (contiguous, detached), for Warp's utilities
+    (``wp.utils.array_scan``, ``radix_sort_pairs``) that take arrays, not descriptors."""
+    return wp.from_torch(t.detach().contiguous(), dtype=dtype)
 
 
 @contextlib.contextmanager
