@@ -1,7 +1,7 @@
 """Figures for docs/results.md: novel (test) views of trained runs beside their targets, and the
 predicted sky cubemap of one test photo.
 
-    python tools/figures.py OUT_PREFIX RUN_DIR [BASELINE_RUN_DIR] [--views N] [--scale K]
+    python tools/figures.py OUT_PREFIX RUN_DIR [BASELINE_RUN_DIR] [--views N] [--scale K] [--device cuda:0]
 
 Writes OUT_PREFIX-views.png (rows: photo | target | method | baseline, one per test view; images
 enlarged K times, nearest neighbour) and OUT_PREFIX-sky.png (the first test view's cubemap, cross
@@ -20,15 +20,15 @@ from warpsky.train.driver import open_run, write_sky_png
 
 
 @torch.no_grad()
-def renders(run_dir: str, ids: list[int] | None = None) -> tuple[list[int], list[torch.Tensor], object]:
-    """(test view ids, renders [H,W,3], the trainer) of a run, appearance from each photo."""
-    _, trainer = open_run(run_dir)
+def renders(run_dir: str, ids: list[int] | None = None, device: str = "cpu") -> tuple[list[int], list[torch.Tensor], object]:
+    """(test view ids, renders [H,W,3] on the CPU, the trainer) of a run, appearance from each photo."""
+    _, trainer = open_run(run_dir, device)
     ids = ids if ids is not None else trainer.scene.indices("test")
     out = []
     for i in ids:
         v = trainer.view(i)
         app = trainer.appearance(v["image"], v["sky"], v["static"]) if trainer.model is not None else None
-        out.append(trainer.render(v, app)["image"].clamp(0, 1))
+        out.append(trainer.render(v, app)["image"].clamp(0, 1).cpu())
     return ids, out, trainer
 
 
@@ -39,13 +39,14 @@ def main() -> None:
     ap.add_argument("baseline", nargs="?")
     ap.add_argument("--views", type=int, default=3)
     ap.add_argument("--scale", type=int, default=2)
+    ap.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     args = ap.parse_args()
-    ids, method, trainer = renders(args.run)
+    ids, method, trainer = renders(args.run, device=args.device)
     ids, method = ids[: args.views], method[: args.views]
-    base = renders(args.baseline, ids)[1] if args.baseline else None
+    base = renders(args.baseline, ids, args.device)[1] if args.baseline else None
     tiles = []
     for k, i in enumerate(ids):
-        tiles += [trainer.view(i)["image"], target_image(trainer, i, "auto")[0], method[k]] + ([base[k]] if base else [])
+        tiles += [trainer.view(i)["image"].cpu(), target_image(trainer, i, "auto")[0].cpu(), method[k]] + ([base[k]] if base else [])
     columns = 4 if base else 3
     sheet = contact_sheet(tiles, columns)
     big = sheet.repeat_interleave(args.scale, 0).repeat_interleave(args.scale, 1)
@@ -53,7 +54,7 @@ def main() -> None:
     v = trainer.view(ids[0])
     app = trainer.appearance(v["image"], v["sky"], v["static"])
     if app.sky_cubemap is not None:
-        write_sky_png(f"{args.prefix}-sky.png", app.sky_cubemap[0])
+        write_sky_png(f"{args.prefix}-sky.png", app.sky_cubemap[0].cpu())
 
 
 if __name__ == "__main__":
