@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from warpsky.config import ABLATIONS, Config, LossConfig, ModelConfig
-from warpsky.models import SkyAwareModel, positional_encoding
+from warpsky.models import LearnedBackground, SkyAwareModel, compose_sky, positional_encoding
 from warpsky.models.appearance import SH_C0, bake_residual, dc_colors, init_gaussian_features
 
 SMALL = ModelConfig(
@@ -95,6 +95,45 @@ def test_no_sky_module_removes_sky_and_fine_encoder():
         off.sky_colors(torch.randn(3, 3), a)
 
 
+def test_learned_background_replaces_the_sky():
+    off = small(sky_module=False)
+    assert small().background is None  # with a sky module the sky is the background
+    a = off(*inputs(b=2))
+    # starts mid grey for every photo (the embedding head starts at zero)
+    torch.testing.assert_close(a.background, torch.full((2, 3), 0.5), rtol=0, atol=0)
+    with torch.no_grad():
+        off.background.head.weight.fill_(0.1)
+    b = off(*inputs(b=2))
+    torch.testing.assert_close(b.background, 0.5 + 0.1 * b.l_b.sum(1, keepdim=True).expand(2, 3))
+    rgb, alpha = torch.full((2, 2, 3), 0.2), torch.full((2, 2, 1), 0.25)
+    torch.testing.assert_close(compose_sky(rgb, alpha, a.background[0].expand_as(rgb)),
+                               torch.full((2, 2, 3), 0.2 + 0.75 * 0.5))
+    with pytest.raises(ValueError, match="l_b"):
+        LearnedBackground(8)(None)
+    with pytest.raises(ValueError, match="l_b must be None"):
+        LearnedBackground(0)(torch.zeros(1, 8))
+
+
+def test_masks_only_model_has_no_encoders_and_ignores_the_photo():
+    m = small(appearance_model=False)
+    names = param_names(m)
+    assert not any(n.startswith(("building_encoder.", "sky_encoder.", "fine_sky.", "appearance_mlp.")) for n in names)
+    assert any(n.startswith("sky.") for n in names) and m.feature_dim == 0
+    photo, sky, static = inputs(b=2)
+    a, b = m(photo, sky, static), m(torch.rand_like(photo), sky, static)
+    assert a.l_b is None and a.l_s.shape == (2, 0)
+    torch.testing.assert_close(a.sky_cubemap, b.sky_cubemap, rtol=0, atol=0)  # one static sky
+    means, sh, F = gaussians(m)
+    assert F is None and m.bake_colors(sh, F, a) is sh  # the Gaussians' own colours
+    with pytest.raises(ValueError, match="l_b must be None"):
+        m.appearance_from(a.l_s, torch.zeros(2, SMALL.embedding_dim))
+    with pytest.raises(ValueError, match="l_b must be None"):
+        small().appearance_from(a.l_s, None)
+    bg = small(appearance_model=False, sky_module=False)
+    assert {n for n in param_names(bg)} == {"background.color"}
+    torch.testing.assert_close(bg(photo, sky, static).background, torch.full((2, 3), 0.5), rtol=0, atol=0)
+
+
 def test_no_implicit_cubemap_uses_directions():
     m = small(implicit_cubemap=False)
     assert m.sky.implicit is None and "sky.implicit" not in param_names(m)
@@ -129,11 +168,17 @@ def test_no_feature_switch():
         m.bake_colors(sh, torch.zeros(50, 3), m(*inputs()))
 
 
-@pytest.mark.parametrize("ablation", ["full", "no_sky_module", "no_implicit_cubemap", "no_fine_sky_encoder", "no_feature"])
+@pytest.mark.parametrize("ablation", ["full", "no_sky_module", "no_implicit_cubemap", "no_fine_sky_encoder", "no_feature",
+                                      "masks only", "masks only, no sky"])
 def test_gradients_reach_every_parameter(ablation):
     from warpsky.losses import total_variation
 
-    cfg = Config(model=SMALL).ablation(ablation).model
+    masks_only = {"masks only": {"appearance_model": False},
+                  "masks only, no sky": {"appearance_model": False, "sky_module": False}}
+    if ablation in masks_only:
+        cfg = dataclasses.replace(SMALL, **masks_only[ablation])
+    else:
+        cfg = Config(model=SMALL).ablation(ablation).model
     torch.manual_seed(0)
     m = SkyAwareModel(cfg)
     a = m(*inputs())
@@ -143,6 +188,9 @@ def test_gradients_reach_every_parameter(ablation):
         loss = loss + m.sky_colors(torch.randn(64, 3), a).sum()
         if m.sky.implicit is not None:
             loss = loss + total_variation(m.sky.implicit)
+    else:  # the learned background replaces the sky in the composed image
+        rgb, alpha = torch.rand(4, 5, 3), torch.rand(4, 5, 1)
+        loss = loss + compose_sky(rgb, alpha, a.background[0].expand_as(rgb)).sum()
     loss.backward()
     missing = [n for n, p in m.named_parameters() if p.grad is None or p.grad.abs().max() == 0]
     assert missing == []

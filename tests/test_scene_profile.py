@@ -72,17 +72,34 @@ def test_train_fits_the_preset_to_the_scene_and_obeys_overrides(tmp_path, capsys
     import json
 
     from warpsky import cli
+    from warpsky.train.driver import open_run
 
     scene = generate(tmp_path / "close", SynthConfig(photos=8, size=40, points=800, views="close", vary_appearance=False))
     assert cli.main(["train", str(scene), "-o", str(tmp_path / "auto"), "--preset", "fast", "--iterations", "1", "--quiet",
                      "--auto"]) == 0
     printed = capsys.readouterr().out
-    assert "sky_module = False  (sky covers" in printed and "-> appearance modelling stays on" in printed
+    assert "sky_module = False  (sky covers 0.0% of the pixels (< 2%))" in printed
+    assert "appearance = False  (per-photo gains spread by 0.000 in log (< 0.05))" in printed
+    assert "-> no sky module: the Gaussians are composed over a learned background colour" in printed
+    assert "-> masks only: no photo encoders" in printed
     cfg = json.loads((tmp_path / "auto" / "config.json").read_text())
     assert cfg["train"]["baseline"] is False and cfg["model"]["sky_module"] is False and cfg["loss"]["pseudo_masks"]
+    assert cfg["model"]["appearance_model"] is False and cfg["loss"]["mutual_distillation"] is False
     assert cfg["model"]["cubemap_size"] == 16  # the fast preset's budget, below what the photos would ask for
+    _, trainer = open_run(tmp_path / "auto")
+    assert {n for n, _ in trainer.model.named_parameters()} == {"background.color"}  # masks only, learned background
+    assert "features" not in trainer.params
     assert cli.main(["train", str(scene), "-o", str(tmp_path / "forced"), "--preset", "fast", "--iterations", "1",
-                     "--quiet", "--auto", "--sky", "on", "--sh-degree", "0"]) == 0
+                     "--quiet", "--auto", "--sky", "on", "--appearance-model", "on", "--sh-degree", "0"]) == 0
     cfg = json.loads((tmp_path / "forced" / "config.json").read_text())
-    assert cfg["model"]["sky_module"] is True and cfg["train"]["sh_degree"] == 0
-    assert "sh_degree = 0  (set by you; the scene suggests 1" in capsys.readouterr().out
+    assert cfg["model"]["sky_module"] is True and cfg["model"]["appearance_model"] is True and cfg["train"]["sh_degree"] == 0
+    printed = capsys.readouterr().out
+    assert "sh_degree = 0  (set by you; the scene suggests 1" in printed and "-> " not in printed
+    # without --auto the preset runs as is; the per-choice flags still apply
+    assert cli.main(["train", str(scene), "-o", str(tmp_path / "plain"), "--preset", "fast", "--iterations", "1",
+                     "--quiet", "--no-auto", "--appearance-model", "off"]) == 0
+    cfg = json.loads((tmp_path / "plain" / "config.json").read_text())
+    assert cfg["model"]["sky_module"] is True and cfg["model"]["appearance_model"] is False
+    assert "modelling only" not in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--baseline"):
+        cli.main(["train", str(scene), "-o", str(tmp_path / "b"), "--preset", "fast", "--baseline", "--sky", "off"])

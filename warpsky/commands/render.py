@@ -54,8 +54,16 @@ def open_for_render(args):
 
 
 def photo_appearance(trainer, args, photo):
-    """The appearance of ``photo`` with the --mask/--backend/--resize options."""
+    """The appearance of ``photo`` with the --mask/--backend/--resize options (a run that models
+    no appearance ignores the photo, with a note on stderr)."""
+    import sys
+
+    from warpsky.novel.sources import models_appearance
     from warpsky.novel.sources import photo_appearance as appearance
+
+    if not models_appearance(trainer):
+        print(f"note: {args.run_dir} models no appearance (a baseline, or trained with appearance modelling off): "
+              f"{photo} is not read, every view has the run's one appearance", file=sys.stderr)
 
     backend = None
     if args.backend is not None:
@@ -77,8 +85,7 @@ def run(args) -> int:
         if args.appearance:
             apps = [photo_appearance(trainer, args, args.appearance)]
         elif args.embedding_from:
-            if trainer.model is None:
-                raise ValueError("a baseline run has no embeddings to interpolate")
+            sources.require_embeddings(trainer)
             a, b = (photo_appearance(trainer, args, p) for p in (args.embedding_from, args.to))
             apps = sources.interpolate(trainer, a, b, args.steps)
         else:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 
 def register(subparsers) -> None:
     from warpsky.config import ABLATIONS
@@ -26,14 +28,18 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     auto = p.add_argument_group("fitting the model to the scene (new runs; see docs/tradeoffs.md)")
-    auto.add_argument("--auto", action="store_true",
-                      help="look at the scene first and model only what it requires, within the preset (opt-in: on a "
-                           "sky-less scene leaving the sky out still costs accuracy, see docs/tradeoffs.md)")
-    auto.add_argument("--sky", choices=["on", "off"], help="override the choice of the sky module")
-    auto.add_argument("--appearance-model", choices=["on", "off"], help="override the choice of appearance modelling")
-    auto.add_argument("--sh-degree", type=int, help="override the SH degree")
-    auto.add_argument("--cubemap-size", type=int, help="override the cubemap side (texels)")
-    auto.add_argument("--cap-max", type=int, help="override the cap on the number of Gaussians")
+    auto.add_argument("--auto", action=argparse.BooleanOptionalAction, default=False,
+                      help="look at the scene first and model only what it requires, within the preset: sky module, "
+                           "appearance modelling (off: masks only), SH degree, cubemap side, Gaussian cap; the choices "
+                           "are printed. Opt-in, see docs/tradeoffs.md. --baseline and --ablation turn it off")
+    auto.add_argument("--sky", choices=["on", "off"],
+                      help="set the sky module (off: a learned background colour); this and the next flags also "
+                           "apply without --auto")
+    auto.add_argument("--appearance-model", choices=["on", "off"],
+                      help="set appearance modelling (off: masks only, no encoders; transient masks still apply)")
+    auto.add_argument("--sh-degree", type=int, help="set the SH degree")
+    auto.add_argument("--cubemap-size", type=int, help="set the cubemap side (texels)")
+    auto.add_argument("--cap-max", type=int, help="set the cap on the number of Gaussians")
     p.set_defaults(run=run)
 
 
@@ -49,17 +55,24 @@ def run(args) -> int:
         cfg = preset(args.preset).with_ablation(args.ablation)
         changes = {k: v for k, v in (("max_side", args.max_side), ("seed", args.seed)) if v is not None}
         cfg = cfg.replace(**changes)
+        onoff = {"on": True, "off": False, None: None}
+        choices = {"sky_module": onoff[args.sky], "appearance": onoff[args.appearance_model],
+                   "sh_degree": args.sh_degree, "cubemap_size": args.cubemap_size, "cap_max": args.cap_max}
         if args.baseline:
+            if any(v is not None for v in choices.values()):
+                raise SystemExit("warpsky train: --sky, --appearance-model, --sh-degree, --cubemap-size and --cap-max "
+                                 "do not combine with --baseline (plain 3DGS as the preset sets it)")
             cfg = baseline_config(cfg)
-        elif args.auto:
+        elif args.auto and args.ablation == "full":
             from warpsky.train.auto import fit_to_scene
             from warpsky.train.driver import open_scene
 
-            onoff = {"on": True, "off": False, None: None}
-            cfg, account = fit_to_scene(cfg, open_scene(args.scene, cfg), {
-                "sky_module": onoff[args.sky], "appearance": onoff[args.appearance_model], "sh_degree": args.sh_degree,
-                "cubemap_size": args.cubemap_size, "cap_max": args.cap_max})
+            cfg, account = fit_to_scene(cfg, open_scene(args.scene, cfg), choices)
             print(account)
+        else:
+            from warpsky.train.auto import apply_choices
+
+            cfg = apply_choices(cfg, choices)
     trainer, interrupted = train(args.scene, args.out, cfg, preset=args.preset, device=args.device, resume=args.resume,
                                  iterations=args.iterations, progress=not args.quiet)
     state = "interrupted" if interrupted else "finished"

@@ -7,7 +7,11 @@ and features ``F`` [N, D] (a Gaussian parameter, initialised by ``model.init_fea
     sh_baked = model.bake_colors(sh, F, app)                  # plain 3DGS SH for rasterize()
     rgb, alpha, _ = rasterize(..., sh_baked, ..., sh_degree=d)  # rgb premultiplied, no background
     dirs = pixel_ray_directions(viewmat, K, W, H, jitter=True)
-    image = compose_sky(rgb, alpha, model.sky_colors(dirs, app))  # sky off: rgb (+ background)
+    image = compose_sky(rgb, alpha, model.sky_colors(dirs, app))
+    # sky module off: compose_sky(rgb, alpha, app.background[0].expand_as(rgb)), a learned colour
+
+Masks only (``ModelConfig.appearance_model`` off): no encoders, no appearance MLP, no F; the
+photo is not read, every photo gets the same appearance (l_s is [1, 0]: one static neural sky).
 
 New appearances: ``model(photo, ...)`` on a new photo, ``model.appearance_from(l_s, l_b)`` on
 interpolated embeddings, or ``model.appearance_from(l_s, l_b, sky_cubemap=C)`` with an explicit
@@ -25,7 +29,7 @@ from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
 
 from .appearance import AppearanceMLP, bake_residual, dc_colors, init_gaussian_features, positional_encoding
-from .compose import compose_sky, pixel_ray_directions
+from .compose import LearnedBackground, compose_sky, pixel_ray_directions
 from .encoders import FineSkyEncoder, PhotoEncoder
 from .encoding import encoding_dim
 from .neural_sky import NeuralSky
@@ -34,6 +38,7 @@ __all__ = [
     "Appearance",
     "AppearanceMLP",
     "FineSkyEncoder",
+    "LearnedBackground",
     "NeuralSky",
     "PhotoEncoder",
     "SkyAwareModel",
@@ -48,15 +53,18 @@ __all__ = [
 class Appearance:
     """The appearance of B images: embeddings and the explicit sky.
 
-    l_s [B, E] sky embedding, l_b [B, E] building embedding, l_sf [B, E_sf] fine sky embedding
+    l_s [B, E] sky embedding ([B, 0] without photo encoders: the one static sky), l_b [B, E]
+    building embedding (None without photo encoders), l_sf [B, E_sf] fine sky embedding
     (concat(l_s, fine code), or l_s when there is no fine sky encoder), sky_cubemap
-    [B, 6, 3, L, L] linear RGB in [0, 1] (None without the sky module).
+    [B, 6, 3, L, L] linear RGB in [0, 1] (None without the sky module), background [B, 3] the
+    learned background colour that replaces the sky without a sky module (else None).
     """
 
     l_s: torch.Tensor
-    l_b: torch.Tensor
+    l_b: torch.Tensor | None
     l_sf: torch.Tensor
     sky_cubemap: torch.Tensor | None
+    background: torch.Tensor | None = None
 
 
 class SkyAwareModel(nn.Module):
@@ -67,33 +75,50 @@ class SkyAwareModel(nn.Module):
         cfg = config or ModelConfig()
         self.config = cfg
         E = cfg.embedding_dim
-        self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
-        self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+        self.photo_encoders = cfg.appearance_model
+        #: dimension of l_s: 0 without photo encoders (the neural sky is then one static sky)
+        self.sky_embedding_dim = E if cfg.appearance_model else 0
+        self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels) if cfg.appearance_model else None
+        self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels) if cfg.appearance_model else None
         self.sky = (
-            NeuralSky(E, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap, cfg.direction_freqs)
+            NeuralSky(self.sky_embedding_dim, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap, cfg.direction_freqs)
             if cfg.sky_module
             else None
         )
-        use_fine = cfg.sky_module and cfg.fine_sky_encoder
+        use_fine = cfg.sky_module and cfg.fine_sky_encoder and cfg.appearance_model
         self.fine_sky = FineSkyEncoder(cfg.fine_sky_dim, cfg.fine_sky_input_size, cfg.fine_sky_channels) if use_fine else None
-        self.fine_sky_dim = E + cfg.fine_sky_dim if use_fine else E
-        self.feature_dim = encoding_dim(cfg.feature_freqs) if cfg.gaussian_features else 0
-        self.appearance_mlp = AppearanceMLP(self.feature_dim, self.fine_sky_dim + E, cfg.appearance_hidden)
+        self.fine_sky_dim = E + cfg.fine_sky_dim if use_fine else self.sky_embedding_dim
+        self.feature_dim = encoding_dim(cfg.feature_freqs) if cfg.gaussian_features and cfg.appearance_model else 0
+        self.appearance_mlp = (
+            AppearanceMLP(self.feature_dim, self.fine_sky_dim + E, cfg.appearance_hidden) if cfg.appearance_model else None
+        )
+        # registered last: checkpoints from before it list the other parameters in the same order
+        self.background = None if cfg.sky_module else LearnedBackground(E if cfg.appearance_model else 0)
 
     def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(l_s [B, E], l_b [B, E]) of photos [B, 3, H, W] (linear RGB in [0, 1]) with their sky
-        and static ("building") pseudo masks [B, 1, H, W] (0/1 or soft weights)."""
+        and static ("building") pseudo masks [B, 1, H, W] (0/1 or soft weights); without the
+        photo encoders (ModelConfig.appearance_model off) ([B, 0], None)."""
         if photo.ndim != 4 or photo.shape[1] != 3:
             raise ValueError(f"photo must be [B, 3, H, W], got {tuple(photo.shape)}")
         mask_shape = (photo.shape[0], 1) + tuple(photo.shape[2:])
         for name, m in (("sky_mask", sky_mask), ("static_mask", static_mask)):
             if tuple(m.shape) != mask_shape:
                 raise ValueError(f"{name} must be {mask_shape}, got {tuple(m.shape)}")
+        if not self.photo_encoders:
+            return photo.new_zeros(photo.shape[0], 0), None
         return self.sky_encoder(photo, sky_mask.to(photo.dtype)), self.building_encoder(photo, static_mask.to(photo.dtype))
 
-    def appearance_from(self, l_s: torch.Tensor, l_b: torch.Tensor, sky_cubemap: torch.Tensor | None = None) -> Appearance:
-        """Appearance from embeddings [B, E]; the sky is the neural sky of l_s unless an explicit
-        RGB cubemap [B, 6, 3, L, L] is given (then it also feeds the fine sky encoder)."""
+    def appearance_from(self, l_s: torch.Tensor, l_b: torch.Tensor | None,
+                        sky_cubemap: torch.Tensor | None = None) -> Appearance:
+        """Appearance from embeddings l_s [B, sky_embedding_dim], l_b [B, E] (None exactly when the
+        model has no photo encoders); the sky is the neural sky of l_s unless an explicit RGB cubemap
+        [B, 6, 3, L, L] is given (then it also feeds the fine sky encoder); without a sky module
+        the learned background colour of l_b."""
+        if (l_b is None) == self.photo_encoders:
+            raise ValueError("l_b must be None exactly when the model has no photo encoders (appearance_model off)")
+        if l_s.ndim != 2 or l_s.shape[1] != self.sky_embedding_dim:
+            raise ValueError(f"l_s must be [B, {self.sky_embedding_dim}], got {tuple(l_s.shape)}")
         if sky_cubemap is not None:
             if self.sky is None:
                 raise ValueError("sky_cubemap given, but the model has no sky module")
@@ -104,7 +129,8 @@ class SkyAwareModel(nn.Module):
         elif self.sky is not None:
             sky_cubemap = self.sky(l_s)
         l_sf = self.fine_sky(l_s, sky_cubemap) if self.fine_sky is not None else l_s
-        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=sky_cubemap)
+        background = self.background(l_b, l_s.shape[0]) if self.background is not None else None
+        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=sky_cubemap, background=background)
 
     def forward(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> Appearance:
         """Appearance of photos [B, 3, H, W] with masks [B, 1, H, W] (see :meth:`encode`)."""
@@ -116,7 +142,10 @@ class SkyAwareModel(nn.Module):
 
     def bake_colors(self, sh: torch.Tensor, features: torch.Tensor | None, appearance: Appearance, index: int = 0) -> torch.Tensor:
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
-        colour residual baked into the DC term: same shape, ready for the rasteriser."""
+        colour residual baked into the DC term: same shape, ready for the rasteriser. Without
+        the appearance MLP (appearance_model off) ``sh`` itself."""
+        if self.appearance_mlp is None:
+            return sh
         code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
         return bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
 

@@ -1,8 +1,10 @@
-"""Image composition with the sky, and the world-space ray directions that look the sky up."""
+"""Image composition with the sky (or a learned background colour), and the world-space ray
+directions that look the sky up."""
 
 from __future__ import annotations
 
 import torch
+from torch import nn
 
 
 def compose_sky(rgb: torch.Tensor, alpha: torch.Tensor, sky: torch.Tensor) -> torch.Tensor:
@@ -14,6 +16,36 @@ def compose_sky(rgb: torch.Tensor, alpha: torch.Tensor, sky: torch.Tensor) -> to
     if alpha.shape != rgb.shape[:-1] + (1,):
         raise ValueError(f"alpha must be {tuple(rgb.shape[:-1]) + (1,)}, got {tuple(alpha.shape)}")
     return rgb + (1.0 - alpha) * sky
+
+
+class LearnedBackground(nn.Module):
+    """The colour behind the Gaussians when there is no sky module, learned with them.
+
+    b = colour + W l_b [B, 3] (the photos' values, about [0, 1]; not clamped, so no gradient is
+    ever cut): ``colour`` [3] starts at mid grey 0.5; with ``embedding_dim`` > 0 a linear head W
+    [3, embedding_dim] of the building embedding l_b [B, embedding_dim] lets the background follow a
+    photo's appearance (exposure, white balance). W starts at zero, so every photo starts with
+    the same colour. ``embedding_dim`` = 0 (no encoders): b = colour for every photo.
+    """
+
+    def __init__(self, embedding_dim: int = 0):
+        super().__init__()
+        self.color = nn.Parameter(torch.full((3,), 0.5))
+        self.head = nn.Linear(embedding_dim, 3, bias=False) if embedding_dim else None
+        if self.head is not None:
+            nn.init.zeros_(self.head.weight)
+
+    def forward(self, l_b: torch.Tensor | None, batch: int = 1) -> torch.Tensor:
+        """Background colour [B, 3] of B photos: from l_b [B, E] with the head, else ``colour``
+        repeated ``batch`` times (l_b must then be None)."""
+        if self.head is None:
+            if l_b is not None:
+                raise ValueError("this background has no embedding head: l_b must be None")
+            return self.color.expand(batch, 3)
+        if l_b is None or l_b.ndim != 2 or l_b.shape[1] != self.head.in_features:
+            got = None if l_b is None else tuple(l_b.shape)
+            raise ValueError(f"l_b must be [B, {self.head.in_features}], got {got}")
+        return self.color + self.head(l_b)
 
 
 def pixel_ray_directions(

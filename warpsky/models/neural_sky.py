@@ -19,6 +19,8 @@ class NeuralSky(nn.Module):
     encoding of the texel's unit direction, i.e. a plain MLP of (direction, l_s). Face layout as in
     ``warpsky.ops.cubemap`` (docs/cubemap.md).
 
+    ``embedding_dim`` = 0 (no photo encoders) gives one static sky: l_s is [B, 0].
+
     The output passes a sigmoid: linear-light RGB in (0, 1), the range of the rasteriser's colours.
     The MLP is two hidden ReLU layers of ``hidden`` units, written as 1x1 convolutions; the l_s part
     of the first layer is one matrix-vector product per image, broadcast over texels.
@@ -35,6 +37,7 @@ class NeuralSky(nn.Module):
     ):
         super().__init__()
         self.size = size
+        self.embedding_dim = embedding_dim
         if implicit_cubemap:
             self.implicit = nn.Parameter(0.1 * torch.randn(6, channels, size, size))
             texel_dim = channels
@@ -45,7 +48,7 @@ class NeuralSky(nn.Module):
             self.register_buffer("direction_code", code.contiguous(), persistent=False)
             texel_dim = encoding_dim(direction_freqs)
         self.texel_in = nn.Conv2d(texel_dim, hidden, kernel_size=1)
-        self.embedding_in = nn.Linear(embedding_dim, hidden, bias=False)
+        self.embedding_in = nn.Linear(embedding_dim, hidden, bias=False) if embedding_dim else None
         self.body = nn.Sequential(
             nn.ReLU(),
             nn.Conv2d(hidden, hidden, kernel_size=1),
@@ -59,9 +62,11 @@ class NeuralSky(nn.Module):
         return self.implicit if self.implicit is not None else self.direction_code
 
     def forward(self, l_s: torch.Tensor) -> torch.Tensor:
-        if l_s.ndim != 2 or l_s.shape[1] != self.embedding_in.in_features:
-            raise ValueError(f"l_s must be [B, {self.embedding_in.in_features}], got {tuple(l_s.shape)}")
+        if l_s.ndim != 2 or l_s.shape[1] != self.embedding_dim:
+            raise ValueError(f"l_s must be [B, {self.embedding_dim}], got {tuple(l_s.shape)}")
         b, L = l_s.shape[0], self.size
-        texel = self.texel_in(self.texel_inputs())  # [6, H, L, L], shared by all images
-        h = texel.unsqueeze(0) + self.embedding_in(l_s)[:, None, :, None, None]  # [B, 6, H, L, L]
+        texel = self.texel_in(self.texel_inputs()).unsqueeze(0)  # [1, 6, H, L, L], shared by all images
+        if self.embedding_in is not None:
+            texel = texel + self.embedding_in(l_s)[:, None, :, None, None]
+        h = texel.expand(b, *texel.shape[1:])  # [B, 6, H, L, L]
         return self.body(h.reshape(b * 6, -1, L, L)).reshape(b, 6, 3, L, L)

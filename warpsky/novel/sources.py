@@ -6,7 +6,8 @@ of one of the scene's photos (``resize=True`` scales it to the scene size of the
 ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size), a
 segmentation backend (``backend``, as in ``warpsky prepare``), or else the backend that the
 scene's prepare.json records (:func:`scene_backend`). It is then loaded like a training photo
-(the run's downscale / max_side).
+(the run's downscale / max_side). A run without appearance modelling (masks only) reads no
+photo: every photo gives the run's one appearance (:func:`fixed_appearance`).
 """
 
 from __future__ import annotations
@@ -96,6 +97,8 @@ def photo_appearance(trainer: Trainer, photo: str | os.PathLike, mask: str | os.
     photo = Path(photo)
     if not photo.is_file():
         raise FileNotFoundError(f"photo {photo} does not exist")
+    if trainer.model is not None and not trainer.model.photo_encoders:
+        return fixed_appearance(trainer)
     i = scene_index(trainer, photo)
     if i is not None:
         v = trainer.view(i)
@@ -111,12 +114,35 @@ def photo_appearance(trainer: Trainer, photo: str | os.PathLike, mask: str | os.
     return trainer.appearance(load_image(photo, size).to(trainer.device), sky, static)
 
 
+def models_appearance(trainer: Trainer) -> bool:
+    """Whether the run's appearance depends on the photo (False: the baseline or masks only)."""
+    return trainer.model is not None and trainer.model.photo_encoders
+
+
+def require_embeddings(trainer: Trainer) -> None:
+    """ValueError unless the run has photo embeddings (for interpolating between photos)."""
+    if not models_appearance(trainer):
+        raise ValueError("this run models no appearance (a baseline, or trained with appearance modelling off): "
+                         "there are no embeddings to interpolate")
+
+
+@torch.no_grad()
+def fixed_appearance(trainer: Trainer, sky_cubemap: torch.Tensor | None = None) -> Appearance:
+    """The one appearance of a run without photo encoders (masks only): l_s [1, 0] (the static
+    sky), no l_b; ``sky_cubemap`` [1,6,3,L,L] replaces the neural sky when given."""
+    if models_appearance(trainer) or trainer.model is None:
+        raise ValueError("fixed_appearance is for runs with a model but no photo encoders (appearance modelling off)")
+    l_s = torch.zeros(1, trainer.model.sky_embedding_dim, device=trainer.device)
+    return trainer.model.appearance_from(l_s, None, sky_cubemap=sky_cubemap)
+
+
 @torch.no_grad()
 def interpolate(trainer: Trainer, a: Appearance, b: Appearance, steps: int) -> list[Appearance]:
     """``steps`` appearances from ``a`` to ``b``: l_s and l_b = (1 - t) a + t b, t = k / (steps - 1)
     (exactly ``a`` and ``b`` at the ends); the sky is the neural sky of each l_s."""
     if steps < 2:
         raise ValueError(f"--steps must be >= 2, got {steps}")
+    require_embeddings(trainer)
     out = []
     for k in range(steps):
         t = k / (steps - 1)
@@ -150,5 +176,7 @@ def sky_appearance(trainer: Trainer, cubemap: torch.Tensor, base: Appearance | N
     embeddings from ``base`` (a photo's) or else the training photos' mean."""
     if trainer.model is None or trainer.model.sky is None:
         raise ValueError("this run has no sky module (a baseline or no_sky_module run): --cubemap needs one")
+    if not models_appearance(trainer):
+        return fixed_appearance(trainer, cubemap[None].to(trainer.device))
     l_s, l_b = (base.l_s, base.l_b) if base is not None else mean_training_embeddings(trainer)
     return trainer.model.appearance_from(l_s, l_b, sky_cubemap=cubemap[None].to(trainer.device))

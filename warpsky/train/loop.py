@@ -6,12 +6,15 @@ One step (:meth:`Trainer.train_step`):
 2. encode its appearance from the photo and its sky / static masks (l_s, l_b, l_sf, C_sky);
 3. bake the appearance MLP's colour residual into the Gaussians' SH DC term;
 4. rasterize (``validate=False``: no host syncs for input checks) with no background;
-5. compose with the sky looked up along jittered pixel rays (or a black background without one);
+5. compose with the sky looked up along jittered pixel rays (without a sky module: over the
+   learned background colour, :class:`~warpsky.models.LearnedBackground`);
 6. losses (:func:`warpsky.losses.sky_aware_loss`), backward, one Adam step per parameter and one
    for the networks, then the density-control strategy.
 
 The plain 3DGS baseline (``TrainConfig.baseline``) runs the same step with no model: no
-appearance, no sky (black background) and no masks (every pixel supervises).
+appearance, no sky (black background) and no masks (every pixel supervises). Masks only
+(``ModelConfig.appearance_model`` off) keeps the masks and the sky or background but models no
+appearance: step 2 reads no photo and step 3 changes nothing.
 """
 
 from __future__ import annotations
@@ -77,6 +80,9 @@ class Trainer:
                 f"scene {scene.root} has no label map for {missing} in masks/; the sky-aware method needs pseudo "
                 "masks: run `warpsky prepare` on it, or train the plain baseline with --baseline"
             )
+        if cfg.loss.mutual_distillation and not cfg.model.appearance_model:
+            raise ValueError("LossConfig.mutual_distillation needs the photo encoders: with ModelConfig.appearance_model "
+                             "off turn it off too (warpsky.train.auto.apply_choices does both)")
         torch.manual_seed(t.seed)  # network initialisation
         self.model = None if t.baseline else SkyAwareModel(cfg.model).to(self.device)
         self.extent = scene_extent(torch.stack([scene.views[i].camera_center for i in self.train_ids]))
@@ -94,7 +100,7 @@ class Trainer:
         self.train_seconds = 0.0
         self.view_generator = torch.Generator().manual_seed(t.seed)
         self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
-        self.background = torch.zeros(3, device=self.device)
+        self.background = torch.zeros(3, device=self.device)  # the baseline's (no model)
         self._views: dict[int, dict] = {}
         self.guard = StepGuard()
         self._last_good: dict | None = None  # in-memory snapshot the guard rolls back to
@@ -105,10 +111,13 @@ class Trainer:
         if self.model is None:
             return None
         t = self.cfg.train
-        texels = [p for n, p in self.model.named_parameters() if n == "sky.implicit"]
-        rest = [p for n, p in self.model.named_parameters() if n != "sky.implicit"]
+        named = list(self.model.named_parameters())
+        texels = [p for n, p in named if n == "sky.implicit"]
+        background = [p for n, p in named if n.startswith("background.")]
+        rest = [p for n, p in named if n != "sky.implicit" and not n.startswith("background.")]
+        # the background's group comes last, so a checkpoint from before it lacks only that group
         groups = [{"params": rest, "lr": t.lr_model}] + ([{"params": texels, "lr": t.lr_sky_texels}] if texels else [])
-        return torch.optim.Adam(groups)
+        return torch.optim.Adam(groups + ([{"params": background, "lr": t.lr_model}] if background else []))
 
     def gaussian_lrs(self, step: int) -> dict[str, float]:
         """Learning rate of each Gaussian parameter at ``step`` (means decay, scaled by the extent)."""
@@ -148,8 +157,9 @@ class Trainer:
         return self.model(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static))
 
     def render(self, view: dict, appearance: Appearance | None, jitter: bool = False) -> dict:
-        """Render ``view`` with ``appearance``: ``image`` [H,W,3] (composed with the sky, or over
-        the black background), ``alpha`` [H,W,1] accumulated opacity, ``meta`` of rasterize."""
+        """Render ``view`` with ``appearance``: ``image`` [H,W,3] (composed with the sky, the
+        learned background colour, or black for the baseline), ``alpha`` [H,W,1] accumulated
+        opacity, ``meta`` of rasterize."""
         p, d = self.params, self.sh_degree
         colors = sh_coefficients(p, d)
         if appearance is not None:
@@ -162,6 +172,8 @@ class Trainer:
         if self.has_sky:
             rays = pixel_ray_directions(view["viewmat"], view["K"], w, h, jitter=jitter, generator=self.generator)
             sky = self.model.sky_colors(rays, appearance)
+        elif appearance is not None:
+            sky = appearance.background[0].expand_as(rgb)
         else:
             sky = self.background.expand_as(rgb)
         return {"image": compose_sky(rgb, alpha, sky), "alpha": alpha, "meta": meta}
@@ -236,6 +248,16 @@ class Trainer:
             "guard": self.guard.state_dict(),
         }
 
+    def _with_background(self, model_state: dict, optimizer_state: dict) -> tuple[dict, dict]:
+        """The model and model-optimizer states of a checkpoint, completed when it comes from
+        before the learned background (a sky-less run then composed over black): its background
+        starts black (what it was trained with), its head at zero, with fresh Adam moments."""
+        if self.model.background is None or any(k.startswith("background.") for k in model_state):
+            return model_state, optimizer_state
+        black = {f"background.{k}": torch.zeros_like(v) for k, v in self.model.background.state_dict().items()}
+        groups = [*optimizer_state["param_groups"], self.model_optimizer.state_dict()["param_groups"][-1]]
+        return {**model_state, **black}, {**optimizer_state, "param_groups": groups}
+
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` (from this configuration; tensors may come from the CPU)."""
         self.step, self.train_seconds = int(state["step"]), float(state["train_seconds"])
@@ -244,8 +266,9 @@ class Trainer:
         for k, o in self.optimizers.items():
             o.load_state_dict(state["optimizers"][k])
         if self.model is not None:
-            self.model.load_state_dict(state["model"])
-            self.model_optimizer.load_state_dict(state["model_optimizer"])
+            model_state, optimizer_state = self._with_background(state["model"], state["model_optimizer"])
+            self.model.load_state_dict(model_state)
+            self.model_optimizer.load_state_dict(optimizer_state)
         self.strategy_state = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in state["strategy"].items()}
         self.view_generator.set_state(state["rng"]["view"].cpu())
         self.generator.set_state(state["rng"]["device"].cpu())
