@@ -75,8 +75,9 @@ def test_train_fits_the_preset_to_the_scene_and_obeys_overrides(tmp_path, capsys
     from warpsky.train.driver import open_run
 
     scene = generate(tmp_path / "close", SynthConfig(photos=8, size=40, points=800, views="close", vary_appearance=False))
-    assert cli.main(["train", str(scene), "-o", str(tmp_path / "auto"), "--preset", "fast", "--iterations", "1", "--quiet",
-                     "--auto"]) == 0
+    # --auto is the default
+    assert cli.main(["train", str(scene), "-o", str(tmp_path / "auto"), "--preset", "fast", "--iterations", "1",
+                     "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "sky_module = False  (sky covers 0.0% of the pixels (< 2%))" in printed
     assert "appearance = False  (per-photo gains spread by 0.000 in log (< 0.05))" in printed
@@ -95,7 +96,7 @@ def test_train_fits_the_preset_to_the_scene_and_obeys_overrides(tmp_path, capsys
     assert cfg["model"]["sky_module"] is True and cfg["model"]["appearance_model"] is True and cfg["train"]["sh_degree"] == 0
     printed = capsys.readouterr().out
     assert "sh_degree = 0  (set by you; the scene suggests 1" in printed and "-> " not in printed
-    # without --auto the preset runs as is; the per-choice flags still apply
+    # --no-auto: the preset as is; the per-choice flags still apply
     assert cli.main(["train", str(scene), "-o", str(tmp_path / "plain"), "--preset", "fast", "--iterations", "1",
                      "--quiet", "--no-auto", "--appearance-model", "off"]) == 0
     cfg = json.loads((tmp_path / "plain" / "config.json").read_text())

@@ -28,13 +28,14 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     auto = p.add_argument_group("fitting the model to the scene (new runs; see docs/tradeoffs.md)")
-    auto.add_argument("--auto", action=argparse.BooleanOptionalAction, default=False,
+    auto.add_argument("--auto", action=argparse.BooleanOptionalAction, default=True,
                       help="look at the scene first and model only what it requires, within the preset: sky module, "
                            "appearance modelling (off: masks only), SH degree, cubemap side, Gaussian cap; the choices "
-                           "are printed. Opt-in, see docs/tradeoffs.md. --baseline and --ablation turn it off")
+                           "are printed (default on; --no-auto: the preset as is; docs/tradeoffs.md). --baseline and "
+                           "--ablation turn it off")
     auto.add_argument("--sky", choices=["on", "off"],
                       help="set the sky module (off: a learned background colour); this and the next flags also "
-                           "apply without --auto")
+                           "apply with --no-auto")
     auto.add_argument("--appearance-model", choices=["on", "off"],
                       help="set appearance modelling (off: masks only, no encoders; transient masks still apply)")
     auto.add_argument("--sh-degree", type=int, help="set the SH degree")

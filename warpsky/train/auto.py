@@ -1,4 +1,5 @@
-"""Fit a run's configuration to its scene (``warpsky train``, unless ``--no-auto``): what
+"""Fit a run's configuration to its scene (``warpsky train``, unless ``--no-auto``; the library's
+:func:`warpsky.train.driver.train` takes the configuration as given): what
 :mod:`warpsky.scene_profile` chose, within the preset's budget, with the user's overrides on top.
 
 The preset sets the most the run may spend (SH degree, cubemap side, Gaussian cap); the scene

@@ -1,0 +1,120 @@
+"""The sky-less path (learned background colour) and masks only (no appearance model): the loss,
+checkpoints (also those from before the background), and the render / export / eval commands."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from warpsky import cli
+from warpsky.novel.baked import bake
+from warpsky.train.auto import apply_choices
+from warpsky.train.checkpoint import load_checkpoint, save_checkpoint
+from warpsky.train.config import preset
+from warpsky.train.driver import open_run, open_scene, train
+from warpsky.train.loop import Trainer
+
+def fast(steps, **choices):
+    return apply_choices(preset("fast").replace(iterations=steps), choices)
+
+
+def test_masks_only_loss_ignores_transient_pixels(synth_scene):
+    cfg = fast(1, appearance=False)
+    assert not cfg.model.appearance_model and not cfg.loss.mutual_distillation and cfg.loss.pseudo_masks
+    rows = []
+    for change in (None, "transient", "static"):
+        trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+        for i in trainer.train_ids:
+            v = trainer.view(i)
+            if change is not None:
+                where = v[change].bool()
+                assert where.any()
+                v["image"][where] = 1.0 - v["image"][where]
+        rows.append(trainer.train_step())
+    untouched, transient_changed, static_changed = rows
+    for term in ("l1", "dssim", "opacity", "tv", "total"):
+        assert transient_changed[term] == pytest.approx(untouched[term], rel=1e-6, abs=1e-9), term
+    assert "md" not in untouched  # no embeddings to distil
+    assert static_changed["l1"] > untouched["l1"] + 0.01  # the pixels that do count
+
+
+def test_mutual_distillation_without_encoders_is_refused(synth_scene):
+    cfg = preset("fast")
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, appearance_model=False))
+    with pytest.raises(ValueError, match="mutual_distillation"):
+        Trainer(open_scene(synth_scene, cfg), cfg)
+
+
+@pytest.fixture(scope="module")
+def skyless_run(synth_scene, tmp_path_factory):
+    """A 30-step run without sky module, with appearance modelling (background with its head)."""
+    run = tmp_path_factory.mktemp("runs") / "skyless"
+    trainer, _ = train(synth_scene, run, fast(30, sky_module=False), preset="fast", progress=False)
+    return run, trainer
+
+
+def test_background_is_learned_and_survives_a_checkpoint(skyless_run):
+    run, trainer = skyless_run
+    bg = trainer.model.background
+    assert not torch.equal(bg.color.detach(), torch.full((3,), 0.5))  # it moved from its start
+    assert bg.head.weight.detach().abs().max() > 0  # and follows the building embedding
+    _, opened = open_run(run)
+    for name, value in bg.state_dict().items():
+        torch.testing.assert_close(opened.model.background.state_dict()[name], value, rtol=0, atol=0)
+    v = opened.view(opened.scene.indices("test")[0])
+    with torch.no_grad():
+        app = opened.appearance(v["image"], v["sky"], v["static"])
+        image = opened.render(v, app)["image"]
+    baked = bake(opened, app)  # what render and export-ply use
+    torch.testing.assert_close(baked.background, app.background[0], rtol=0, atol=0)
+    rgb, alpha = baked.render(v, sky=False)
+    torch.testing.assert_close(baked.render(v)[0], rgb + (1 - alpha) * app.background[0], rtol=0, atol=1e-6)
+    torch.testing.assert_close(baked.render(v)[0], image, rtol=0, atol=1e-6)
+    assert (1 - alpha).max() > 0.05  # the background shows somewhere
+
+
+def test_checkpoint_from_before_the_background_loads_black(skyless_run, tmp_path):
+    run, trainer = skyless_run
+    state = load_checkpoint(run / "checkpoints" / "last.pt")
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("background.")}
+    state["model_optimizer"]["param_groups"] = state["model_optimizer"]["param_groups"][:-1]
+    state["model_optimizer"]["state"] = {k: v for k, v in state["model_optimizer"]["state"].items()
+                                         if k in {i for g in state["model_optimizer"]["param_groups"] for i in g["params"]}}
+    old = {k: state[k] for k in state if k not in ("version", "config")}
+    fresh = Trainer(trainer.scene, trainer.cfg)
+    fresh.load_state_dict(old)
+    assert torch.equal(fresh.model.background.color.detach(), torch.zeros(3))
+    assert torch.equal(fresh.model.background.head.weight.detach(), torch.zeros_like(trainer.model.background.head.weight))
+    fresh.train_step()  # and it trains on from there
+    save_checkpoint(tmp_path / "last.pt", fresh.state_dict(), fresh.cfg)
+
+
+@pytest.fixture(scope="module")
+def masks_only_run(synth_scene, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "masks"
+    assert cli.main(["train", str(synth_scene), "-o", str(run), "--preset", "fast", "--iterations", "20", "--quiet",
+                     "--appearance-model", "off", "--sky", "off"]) == 0
+    return run
+
+
+def test_masks_only_run_renders_exports_and_evaluates(masks_only_run, synth_scene, tmp_path, capsys):
+    run = masks_only_run
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model"]["appearance_model"] is False and cfg["model"]["sky_module"] is False
+    photo = sorted((synth_scene / "images").iterdir())[0]
+    capsys.readouterr()
+    assert cli.main(["render", str(run), "-o", str(tmp_path / "frames"), "--appearance", str(photo), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "models no appearance" in err and f"{photo} is not read" in err
+    frames = sorted((tmp_path / "frames").glob("frame_*.png"))
+    assert len(frames) == len(open_run(run)[1].scene.indices("test"))
+    with pytest.raises(SystemExit, match="no embeddings to interpolate"):
+        cli.main(["render", str(run), "-o", str(tmp_path / "i"), "--embedding-from", str(photo), "--to", str(photo)])
+    with pytest.raises(SystemExit, match="no sky module"):
+        cli.main(["export-sky", str(run), "--appearance", str(photo), "-o", str(tmp_path / "sky.exr")])
+    assert cli.main(["export-ply", str(run), "--appearance", str(photo), "-o", str(tmp_path / "s.ply")]) == 0
+    assert cli.main(["eval", str(run), "--no-lpips"]) == 0
+    report = json.loads((run / "eval.json").read_text())
+    assert np.isfinite(report["psnr"]) and 0 < report["ssim"] <= 1
