@@ -20,24 +20,31 @@ def fast(steps, **choices):
     return apply_choices(preset("fast").replace(iterations=steps), choices)
 
 
+def first_step(scene, cfg, blank=None) -> dict:
+    """The loss terms of one fresh training step, with the ``blank`` pixels ("transient" or
+    None) of every training photo set to black."""
+    trainer = Trainer(open_scene(scene, cfg), cfg)
+    for i in trainer.train_ids:
+        v = trainer.view(i)
+        if blank is not None:
+            assert v[blank].bool().any()
+            v["image"][v[blank].bool()] = 0.0
+    return trainer.train_step()
+
+
 def test_masks_only_loss_ignores_transient_pixels(synth_scene):
     cfg = fast(1, appearance=False)
     assert not cfg.model.appearance_model and not cfg.loss.mutual_distillation and cfg.loss.pseudo_masks
-    rows = []
-    for change in (None, "transient", "static"):
-        trainer = Trainer(open_scene(synth_scene, cfg), cfg)
-        for i in trainer.train_ids:
-            v = trainer.view(i)
-            if change is not None:
-                where = v[change].bool()
-                assert where.any()
-                v["image"][where] = 1.0 - v["image"][where]
-        rows.append(trainer.train_step())
-    untouched, transient_changed, static_changed = rows
-    for term in ("l1", "dssim", "opacity", "tv", "total"):
-        assert transient_changed[term] == pytest.approx(untouched[term], rel=1e-6, abs=1e-9), term
+    untouched, blanked = first_step(synth_scene, cfg), first_step(synth_scene, cfg, "transient")
+    for term in ("l1", "opacity", "tv"):
+        assert blanked[term] == pytest.approx(untouched[term], rel=1e-6, abs=1e-9), term
+    # (D-SSIM sees transient pixels as window context only, the same in both images: the
+    # prediction's are replaced by the photo's, docs/models.md; its value may move, its
+    # gradient at those pixels is zero, tests/test_losses.py)
     assert "md" not in untouched  # no embeddings to distil
-    assert static_changed["l1"] > untouched["l1"] + 0.01  # the pixels that do count
+    # the masks are what keeps them out: without them the same change moves L1
+    unmasked = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, pseudo_masks=False))
+    assert first_step(synth_scene, unmasked, "transient")["l1"] > first_step(synth_scene, unmasked)["l1"] + 0.01
 
 
 def test_mutual_distillation_without_encoders_is_refused(synth_scene):
