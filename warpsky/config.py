@@ -66,8 +66,8 @@ class ModelConfig:
     """Off ("masks only"): no photo encoders, no appearance MLP, no per-Gaussian feature F and
     no fine sky encoder; every photo gets the run's one appearance (the photos are not read).
     The sky module, when on, reads no embedding, so it learns one static sky (T_sky and the sky
-    MLP); without it the background colour reads none either. The transient masks still exclude pixels from the loss. Needs
-    LossConfig.mutual_distillation off (there are no embeddings to distil)."""
+    MLP); without it the background colour reads none either. The transient masks still exclude
+    pixels from the loss. Needs LossConfig.mutual_distillation off (no embeddings to distil)."""
 
     def __post_init__(self):
         for name in ("embedding_dim", "encoder_input_size", "cubemap_channels", "cubemap_size", "sky_hidden",

@@ -78,10 +78,14 @@ class SkyAwareModel(nn.Module):
         self.photo_encoders = cfg.appearance_model
         #: dimension of l_s: 0 without photo encoders (the neural sky is then one static sky)
         self.sky_embedding_dim = E if cfg.appearance_model else 0
-        self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels) if cfg.appearance_model else None
-        self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels) if cfg.appearance_model else None
+        if cfg.appearance_model:
+            self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+            self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+        else:
+            self.building_encoder = self.sky_encoder = None
         self.sky = (
-            NeuralSky(self.sky_embedding_dim, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap, cfg.direction_freqs)
+            NeuralSky(self.sky_embedding_dim, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap,
+                      cfg.direction_freqs)
             if cfg.sky_module
             else None
         )
@@ -95,7 +99,8 @@ class SkyAwareModel(nn.Module):
         # registered last: checkpoints from before it list the other parameters in the same order
         self.background = None if cfg.sky_module else LearnedBackground(E if cfg.appearance_model else 0)
 
-    def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor,
+               static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(l_s [B, E], l_b [B, E]) of photos [B, 3, H, W] (linear RGB in [0, 1]) with their sky
         and static ("building") pseudo masks [B, 1, H, W] (0/1 or soft weights); without the
         photo encoders (ModelConfig.appearance_model off) ([B, 0], None)."""
