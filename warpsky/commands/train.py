@@ -14,8 +14,9 @@ def register(subparsers) -> None:
     )
     p.add_argument("scene", nargs="?", help="scene folder (optional with --resume: the run's own)")
     p.add_argument("-o", "--out", required=True, help="run folder")
-    p.add_argument("--preset", default="default", choices=["fast", "cpu", "default"],
-                   help="fast: CPU smoke test (64 px, 200 it); cpu: recorded CPU runs (96 px, 1000 it); "
+    p.add_argument("--preset", default="default", choices=["fast", "balanced", "quality", "default"],
+                   help="fast: CPU smoke test (64 px, 200 it); balanced: recorded CPU runs (96 px, 1000 it); quality: "
+                   "GPU-sized short schedule (128 px, SH 3, 3000 it); "
                    "default: the 3DGS schedule (30k it, full networks)")
     p.add_argument("--iterations", type=int, help="number of steps (overrides the preset; with --resume: the new total)")
     p.add_argument("--max-side", type=int, help="longer image side in px (overrides the preset; 0: full size)")

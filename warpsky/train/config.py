@@ -159,9 +159,10 @@ def _fast() -> RunConfig:
     )
 
 
-def _cpu() -> RunConfig:
-    """Recorded CPU runs (2 cores): about 100 px photos, 1000 steps, small networks, the fast
-    preset's raised learning rates (a short schedule), no opacity reset."""
+def _balanced() -> RunConfig:
+    """The recorded CPU runs (2 cores, called ``cpu`` until the presets were renamed): 96 px
+    photos, 1000 steps, SH degree 2, 20,000 Gaussians at most, a 32-texel cubemap, small networks;
+    the fast preset's raised learning rates (a short schedule), no opacity reset."""
     fast = _fast()
     return dataclasses.replace(
         fast,
@@ -177,8 +178,35 @@ def _cpu() -> RunConfig:
     )
 
 
-#: named presets: ``fast`` (CPU tests), ``cpu`` (recorded CPU runs), ``default`` (3DGS schedule, GPU).
-PRESETS = {"fast": _fast, "cpu": _cpu, "default": RunConfig}
+#: steps of the quality preset (the number the CPU measurement in docs/tradeoffs.md fits).
+QUALITY_ITERATIONS = 3000
+
+
+def _quality() -> RunConfig:
+    """The most of the short-schedule presets, sized for a GPU but still measurable on the CPU:
+    128 px photos, QUALITY_ITERATIONS steps, SH degree 3, 100,000 Gaussians at most, a 64-texel
+    cubemap, the full-size networks of ModelConfig with encoders on 128 px. Learning rates as
+    balanced (still a short schedule); the growth threshold scaled to the image size (the mean
+    NDC gradient of a Gaussian falls as 1 / image side: 0.001 x 96 / 128)."""
+    balanced = _balanced()
+    return dataclasses.replace(
+        balanced,
+        train=dataclasses.replace(
+            balanced.train, iterations=QUALITY_ITERATIONS, max_side=128, sh_degree=3,
+            sh_degree_interval=QUALITY_ITERATIONS // 6, grow_grad2d=0.00075,
+            refine_start=QUALITY_ITERATIONS // 10, refine_stop=QUALITY_ITERATIONS * 8 // 10,
+            refine_every=QUALITY_ITERATIONS // 20, cap_max=100_000,
+            eval_every=QUALITY_ITERATIONS // 4, checkpoint_every=QUALITY_ITERATIONS // 4,
+            preview_every=QUALITY_ITERATIONS // 4,
+        ),
+        model=dataclasses.replace(ModelConfig(), encoder_input_size=128, cubemap_size=64),
+    )
+
+
+#: named presets, cheapest first: ``fast`` (CPU tests and ``make demo``), ``balanced`` (the recorded
+#: CPU runs), ``quality`` (GPU-sized, still measurable on the CPU), ``default`` (the 3DGS paper
+#: schedule: 30,000 steps at full size, full networks, a 256-texel cubemap; GPU only).
+PRESETS = {"fast": _fast, "balanced": _balanced, "quality": _quality, "default": RunConfig}
 
 
 def preset(name: str) -> RunConfig:
