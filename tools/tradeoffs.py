@@ -6,11 +6,12 @@ Measuring (needs only warpsky's own dependencies; warpsky importable, installed 
                               [--device cpu|cuda:0] [--runs RUNS_DIR] [--points docs/tradeoffs-points.jsonl]
 
 Each (scene, preset) is trained with ``warpsky train SCENE --preset P --device D`` (the command
-line's own code, in this process) into RUNS_DIR/SCENE-PRESET-DEVICE (replaced if present), then
-scored by ``warpsky eval``'s code (PSNR, SSIM on the test split; on the generated scene against
-its clean truth; no LPIPS), and one JSON line per run is appended to the points file. ``--synth
-DIR`` is the generated scene ``generated``; it is made first if DIR is missing, as ``warpsky
-synth -o DIR --photos 40 --size 128 --points 3000`` makes it.
+line's own code, in this process, after an untimed warm-up run that compiles the kernels) into
+RUNS_DIR/SCENE-PRESET-DEVICE (replaced if present), then scored by ``warpsky eval``'s code (PSNR,
+SSIM on the test split; on the generated scene against its clean truth; no LPIPS), and one JSON
+line per run is appended to the points file. ``--synth DIR`` is the generated scene
+``generated``; it is made first if DIR is missing, as ``warpsky synth -o DIR --photos 40 --size
+128 --points 3000`` makes it.
 
 Plotting (needs matplotlib: ``pip install 'warpsky[plot]'``):
 
@@ -70,6 +71,21 @@ def ensure_synth(path: Path) -> Path:
     return path
 
 
+def warm_up(scene_dir: Path, device: str, runs: Path) -> None:
+    """Two untimed steps of ``fast`` and an evaluation, so that Warp's kernel compilation (minutes
+    for CUDA on a fresh machine; cached on disk afterwards) is in no measured time."""
+    from warpsky.cli import main as warpsky
+    from warpsky.eval import evaluate_run
+
+    run_dir = runs / "warm-up"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    runs.mkdir(parents=True, exist_ok=True)
+    warpsky(["train", str(scene_dir), "-o", str(run_dir), "--preset", "fast", "--iterations", "2", "--device", device,
+             "--quiet"])
+    evaluate_run(run_dir, device, with_lpips=False)
+
+
 def measure(scene: str, scene_dir: Path, preset: str, device: str, runs: Path) -> dict:
     """Train ``preset`` on ``scene_dir`` through ``warpsky train`` and evaluate it through
     ``warpsky eval``'s code; return the point (times in seconds, PSNR in dB, SSIM in [0, 1],
@@ -80,7 +96,6 @@ def measure(scene: str, scene_dir: Path, preset: str, device: str, runs: Path) -
     run_dir = runs / f"{scene}-{preset}-{device.replace(':', '')}"
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    runs.mkdir(parents=True, exist_ok=True)
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
     t0 = time.perf_counter()
     status = warpsky(["train", str(scene_dir), "-o", str(run_dir), "--preset", preset, "--device", device])
@@ -220,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     scenes = ([("generated", ensure_synth(args.synth))] if args.synth else []) + args.scene
     if not scenes:
         ap.error("no scene: give --synth DIR and/or --scene NAME=DIR")
+    print("warming up (kernel compilation, not measured)", flush=True)
+    warm_up(scenes[0][1], args.device, args.runs)
     for k, ((scene, scene_dir), preset) in enumerate((s, p) for s in scenes for p in args.presets):
         print(f"[{k + 1}/{len(scenes) * len(args.presets)}] {scene} / {preset} on {args.device}", flush=True)
         point = measure(scene, scene_dir, preset, args.device, args.runs)
