@@ -38,7 +38,7 @@ def test_table_rows_sorted_and_formatted():
     lines = tradeoffs.points_table(POINTS).splitlines()
     assert lines[0].startswith("| scene | preset | device | date (UTC) | iterations |")
     assert len(lines) == 2 + len(POINTS)
-    # by scene, device, then wall time: fast (62 s) before balanced (1,200 s)
+    # by scene, device, then iterations: fast before balanced
     assert lines[2] == ("| generated | fast | CPU A | 2026-12-13 19:00 | 200 | 64 | 3,000 | 60 | 62 | 19.33 | 0.802 "
                         "| 10.5 |")
     assert lines[3].split(" | ")[1:3] == ["balanced", "CPU A"] and "| 1,200 |" in lines[3]

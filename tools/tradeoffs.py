@@ -141,9 +141,9 @@ def _cell(key: str, value) -> str:
 
 
 def points_table(points: list[dict]) -> str:
-    """A Markdown table of ``points`` (one row each, by scene, device, then wall time)."""
+    """A Markdown table of ``points`` (one row each, by scene, device, then iterations)."""
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    for p in sorted(points, key=lambda p: (p["scene"], p["device_name"], p["wall_seconds"])):
+    for p in sorted(points, key=lambda p: (p["scene"], p["device_name"], p["iterations"], p["wall_seconds"])):
         lines.append("| " + " | ".join(_cell(k, p[k]) for k, _ in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
@@ -158,7 +158,7 @@ def replace_marked(text: str, body: str) -> str:
 
 def plot(points: list[dict], image: Path) -> None:
     """Write ``image`` (PNG): wall time (s, log axis) against test PSNR (dB), one panel per scene,
-    one colour per device, each point labelled with its preset."""
+    one colour per device (its points joined in order of iterations), each point labelled with its preset."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -173,7 +173,7 @@ def plot(points: list[dict], image: Path) -> None:
     for ax, scene in zip(axes[0], scenes):
         for dev in devices:
             ps = sorted((p for p in points if p["scene"] == scene and p["device_name"] == dev),
-                        key=lambda p: p["wall_seconds"])
+                        key=lambda p: (p["iterations"], p["wall_seconds"]))
             if not ps:
                 continue
             ax.plot([p["wall_seconds"] for p in ps], [p["psnr"] for p in ps], "o-", color=colours[dev], label=dev)
