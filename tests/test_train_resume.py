@@ -80,3 +80,18 @@ def test_failed_checkpoint_write_keeps_the_previous_one(synth_scene, tmp_path, m
     assert os.listdir(path.parent) == ["last.pt"]  # no temporary file left behind
     monkeypatch.undo()
     assert ckpt.load_checkpoint(path, trainer.cfg)["step"] == 2
+
+
+def test_checkpoint_from_another_kind_of_device_loads(synth_scene, tmp_path):
+    """A CUDA run's checkpoint opened on the CPU (``warpsky eval`` of a GPU run): the CUDA
+    generator's 16-byte state cannot drive a CPU generator, so the ray-jitter stream restarts
+    from the seed and step; everything else is restored as saved."""
+    trainer, _ = train(synth_scene, tmp_path / "run", _config().replace(iterations=5), progress=False)
+    state = trainer.state_dict()
+    state["rng"]["device"] = torch.zeros(16, dtype=torch.uint8)  # the size of a CUDA generator's state
+    other = Trainer(trainer.scene, trainer.cfg, "cpu")
+    other.load_state_dict(state)
+    assert other.step == 5
+    torch.testing.assert_close(other.params["means"], trainer.params["means"], rtol=0, atol=0)
+    expected = torch.Generator().manual_seed(trainer.cfg.train.seed + 1 + 5).get_state()
+    assert torch.equal(other.generator.get_state(), expected)

@@ -138,8 +138,11 @@ def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict
         out["blend"].append(timer(lambda: box.update(o=blend_tiles(m2, cn, colors, opacities, z, box["b"], width, height))))
         rgb, alpha, _ = box["o"]
         v = [torch.ones_like(rgb), torch.ones_like(alpha)]
-        out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True))))
-        out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], list(box["g"]))))
+        # depth is not in the loss, so the blend's backward gives it no gradient (None)
+        out["blend_bwd"].append(timer(lambda: box.update(g=torch.autograd.grad([rgb, alpha], [m2, cn, z], v, retain_graph=True,
+                                                                               allow_unused=True))))
+        g = [t if t is not None else torch.zeros_like(z) for t in box["g"]]
+        out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], g)))
     times = {k: statistics.median(v[1:]) for k, v in out.items()}
     times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].sort_bits, device, repeats)
     return times

@@ -271,6 +271,11 @@ class Trainer:
             self.model_optimizer.load_state_dict(optimizer_state)
         self.strategy_state = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in state["strategy"].items()}
         self.view_generator.set_state(state["rng"]["view"].cpu())
-        self.generator.set_state(state["rng"]["device"].cpu())
+        saved = state["rng"]["device"].cpu()
+        if saved.numel() == self.generator.get_state().numel():
+            self.generator.set_state(saved)
+        else:  # saved on another kind of device (CPU and CUDA generators differ): exact resume is
+            # impossible there anyway, so the ray-jitter stream restarts from the seed and step
+            self.generator.manual_seed(self.cfg.train.seed + 1 + self.step)
         torch.set_rng_state(state["rng"]["torch"].cpu())
         self.guard.load_state_dict(state["guard"])
