@@ -242,3 +242,23 @@ def test_config_json_round_trip_and_ablations():
         LossConfig(ssim_window=4)
     with pytest.raises(ValueError, match="cubemap_size"):
         ModelConfig(cubemap_size=0)
+
+
+def test_photo_encoder_units_cannot_die():
+    """Every convolution's pre-activation pushed far below zero (what training did to a whole
+    building encoder with plain ReLUs, so that every photo got the same embedding): the embedding
+    still depends on the photo, and the photo still gets a gradient."""
+    from warpsky.models.encoders import PhotoEncoder
+
+    enc = PhotoEncoder(embedding_dim=8, input_size=32, channels=(8, 8))
+    with torch.no_grad():
+        for m in enc.features:
+            if isinstance(m, torch.nn.Conv2d):
+                m.bias.fill_(-100.0)
+    g = torch.Generator().manual_seed(0)
+    photo = torch.rand(2, 3, 24, 32, generator=g, requires_grad=True)
+    mask = torch.ones(2, 1, 24, 32)
+    out = enc(photo, mask)
+    assert float((out[0] - out[1]).abs().max()) > 1e-4
+    out.sum().backward()
+    assert float(photo.grad.abs().max()) > 0.0

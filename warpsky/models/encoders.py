@@ -8,11 +8,15 @@ from torch import nn
 
 
 def _conv_stack(channels: tuple[int, ...]) -> nn.Sequential:
-    """3x3 stride-2 convolutions with ReLU, from RGB to channels[-1]."""
+    """3x3 stride-2 convolutions with leaky ReLUs (slope 0.1), from RGB to channels[-1].
+
+    Leaky, not plain ReLUs: with plain ones the building encoder of a trained run had every unit
+    dead (the same embedding for every photo, so no appearance at all; docs/results.md).
+    """
     layers: list[nn.Module] = []
     c_in = 3
     for c in channels:
-        layers += [nn.Conv2d(c_in, c, kernel_size=3, stride=2, padding=1), nn.ReLU()]
+        layers += [nn.Conv2d(c_in, c, kernel_size=3, stride=2, padding=1), nn.LeakyReLU(0.1)]
         c_in = c
     return nn.Sequential(*layers)
 
