@@ -79,3 +79,17 @@ def test_non_finite_gradient_is_skipped_not_applied(synth_scene):
         assert torch.equal(p.detach(), before[k]), k
     assert trainer.guard.events == [{"step": 1, "event": "skip", "non_finite": "opacities"}]
     assert trainer.train_step()["skipped"] == 0
+
+
+def test_long_run_keeps_improving_and_stays_finite(synth_scene):
+    """A long run at small size (32 px, 800 steps: eight densification rounds against the cap,
+    three opacity resets) neither produces a non-finite value nor stalls: no guard event, the
+    cap holds, and the training PSNR of the last 100 steps is well above that of the first."""
+    cfg = preset("fast").replace(iterations=800, max_side=32, refine_start=50, refine_every=50, refine_stop=450,
+                                 reset_every=200, cap_max=1500, grow_grad2d=0.0005)
+    trainer, rows = run(open_scene(synth_scene, cfg), cfg, steps=800)
+    assert trainer.guard.events == []
+    assert all(np.isfinite(r["total"]) and r["skipped"] == 0 for r in rows)
+    assert max(r["gaussians"] for r in rows) <= 1500
+    first, last = np.mean([r["psnr"] for r in rows[:100]]), np.mean([r["psnr"] for r in rows[-100:]])
+    assert last > first + 3.0, (first, last)
