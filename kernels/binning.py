@@ -6,7 +6,7 @@ Pipeline (driven by ``warpsky.ops.binning``):
 2. an inclusive prefix sum of the counts (``wp.utils.array_scan``) gives each Gaussian's end
    offset in the intersection list; the last entry is the list's length;
 3. ``emit_intersections``: one int64 key per (tile, Gaussian): the tile id above the low
-   ``depth_bits`` bits, which hold the float32 bit pattern of the (positive) depth minus the
+   ``depth_key_bits`` bits, which hold the float32 bit pattern of the (positive) depth minus the
    smallest one in the frame (positive floats' bit patterns sort like the floats, so this is
    exact); the value is the Gaussian's index;
 4. ``wp.utils.radix_sort_pairs`` over the bits in use only (depth range plus tile id: at
