@@ -21,7 +21,7 @@ pixel centres, found per row of tiles in closed form. On the benchmark scene (1M
 
 import warp as wp
 
-from .footprint import footprint_level, footprint_rows, row_span
+from .footprint import footprint_of, footprint_rows, row_span
 
 
 @wp.kernel
@@ -42,13 +42,11 @@ def count_tiles(
     counts[i] = 0
     if radii[i] <= 0:
         return
-    mean = means2d[i]
-    conic = conics[i]
-    level = footprint_level(opacities[i])
-    rows = footprint_rows(mean, conic, level, int(radii[i]), tile_size, tiles_y)
+    f = footprint_of(means2d[i], conics[i], opacities[i])
+    rows = footprint_rows(f, int(radii[i]), tile_size, tiles_y)
     n = int(0)
     for ty in range(rows[0], rows[1]):
-        span = row_span(mean, conic, level, ty, tile_size, width, height)
+        span = row_span(f, ty, tile_size, width, height)
         n += wp.max(span[1] - span[0], 0)
     counts[i] = n
 
@@ -77,15 +75,13 @@ def emit_intersections(
     i = wp.tid()
     if counts[i] == 0:
         return
-    mean = means2d[i]
-    conic = conics[i]
-    level = footprint_level(opacities[i])
-    rows = footprint_rows(mean, conic, level, int(radii[i]), tile_size, tiles_y)
+    f = footprint_of(means2d[i], conics[i], opacities[i])
+    rows = footprint_rows(f, int(radii[i]), tile_size, tiles_y)
     k = ends[i] - counts[i]
     low = wp.int64(depth_bits[i] - min_depth_bits)
     shift = wp.int64(depth_key_bits)
     for ty in range(rows[0], rows[1]):
-        span = row_span(mean, conic, level, ty, tile_size, width, height)
+        span = row_span(f, ty, tile_size, width, height)
         for tx in range(span[0], span[1]):
             keys[k] = (wp.int64(ty * tiles_x + tx) << shift) | low
             values[k] = wp.int32(i)

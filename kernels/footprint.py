@@ -24,20 +24,51 @@ def footprint_level(opacity: float) -> float:
     return wp.max(t, 0.0) + FOOTPRINT_MARGIN * (1.0 + t)
 
 
+@wp.struct
+class Footprint:
+    """What the row spans of one Gaussian share, computed once per Gaussian: its mean [px],
+    conic (a, b, c) [1/px^2] and det = a c - b^2, the q-level, the half-extents ex, ey [px] of
+    the ellipse's axis-aligned box, and the height offset b ex / c of its leftmost point."""
+
+    mean: wp.vec2
+    a: float
+    b: float
+    c: float
+    det: float
+    level: float
+    ex: float
+    ey: float
+    dy_leftmost: float
+
+
 @wp.func
-def footprint_rows(mean: wp.vec2, conic: wp.vec3, level: float, radius: int, tile_size: int, tiles_y: int) -> wp.vec2i:
-    """Tile rows [y0, y1) of the footprint's vertical extent, half-height
-    sqrt(level * Sigma_yy) px (at most ``radius``)."""
-    det = conic[0] * conic[2] - conic[1] * conic[1]
-    ey = wp.min(wp.sqrt(level * conic[0] / det), float(radius))
+def footprint_of(mean: wp.vec2, conic: wp.vec3, opacity: float) -> Footprint:
+    """The footprint of a projected Gaussian (``level`` from :func:`footprint_level`)."""
+    f = Footprint()
+    f.mean = mean
+    f.a = conic[0]
+    f.b = conic[1]
+    f.c = conic[2]
+    f.det = f.a * f.c - f.b * f.b
+    f.level = footprint_level(opacity)
+    f.ex = wp.sqrt(f.level * f.c / f.det)
+    f.ey = wp.sqrt(f.level * f.a / f.det)
+    f.dy_leftmost = f.b * f.ex / f.c
+    return f
+
+
+@wp.func
+def footprint_rows(f: Footprint, radius: int, tile_size: int, tiles_y: int) -> wp.vec2i:
+    """Tile rows [y0, y1) of the footprint's vertical extent, half-height ey px (at most ``radius``)."""
+    ey = wp.min(f.ey, float(radius))
     ts = float(tile_size)
-    y0 = wp.clamp(int(wp.floor((mean[1] - ey) / ts)), 0, tiles_y)
-    y1 = wp.clamp(int(wp.floor((mean[1] + ey) / ts)) + 1, 0, tiles_y)
+    y0 = wp.clamp(int(wp.floor((f.mean[1] - ey) / ts)), 0, tiles_y)
+    y1 = wp.clamp(int(wp.floor((f.mean[1] + ey) / ts)) + 1, 0, tiles_y)
     return wp.vec2i(y0, y1)
 
 
 @wp.func
-def row_span(mean: wp.vec2, conic: wp.vec3, level: float, ty: int, tile_size: int, width: int, height: int) -> wp.vec2i:
+def row_span(f: Footprint, ty: int, tile_size: int, width: int, height: int) -> wp.vec2i:
     """Tiles [x0, x1) of tile row ``ty`` that the footprint meets (x1 <= x0 when none).
 
     The band is the row's pixel-centre heights [ty ts + 0.5, min((ty + 1) ts, height) - 0.5].
@@ -46,23 +77,15 @@ def row_span(mean: wp.vec2, conic: wp.vec3, level: float, ty: int, tile_size: in
     leftmost and rightmost points (dy = +-b ex / c), so the band's x-extent is each edge at that
     height clamped into the band. A tile is met when its pixel-centre columns overlap it.
     """
-    a = conic[0]
-    b = conic[1]
-    c = conic[2]
-    det = a * c - b * b
     ts = float(tile_size)
-    lo = float(ty * tile_size) + 0.5 - mean[1]
-    hi = float(wp.min((ty + 1) * tile_size, height)) - 0.5 - mean[1]
-    ey = wp.sqrt(level * a / det)
-    lo = wp.max(lo, -ey)
-    hi = wp.min(hi, ey)
+    lo = wp.max(float(ty * tile_size) + 0.5 - f.mean[1], -f.ey)
+    hi = wp.min(float(wp.min((ty + 1) * tile_size, height)) - 0.5 - f.mean[1], f.ey)
     if lo > hi:
         return wp.vec2i(0, 0)
-    ex = wp.sqrt(level * c / det)
-    dy_left = wp.clamp(b * ex / c, lo, hi)
-    dy_right = wp.clamp(-b * ex / c, lo, hi)
-    x_min = mean[0] + (-b * dy_left - wp.sqrt(wp.max(a * level - det * dy_left * dy_left, 0.0))) / a
-    x_max = mean[0] + (-b * dy_right + wp.sqrt(wp.max(a * level - det * dy_right * dy_right, 0.0))) / a
+    dy_left = wp.clamp(f.dy_leftmost, lo, hi)
+    dy_right = wp.clamp(-f.dy_leftmost, lo, hi)
+    x_min = f.mean[0] + (-f.b * dy_left - wp.sqrt(wp.max(f.a * f.level - f.det * dy_left * dy_left, 0.0))) / f.a
+    x_max = f.mean[0] + (-f.b * dy_right + wp.sqrt(wp.max(f.a * f.level - f.det * dy_right * dy_right, 0.0))) / f.a
     # pixel-centre columns of the image: 0.5 .. width - 0.5
     x_min = wp.max(x_min, 0.5)
     x_max = wp.min(x_max, float(width) - 0.5)
