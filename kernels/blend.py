@@ -45,6 +45,17 @@ def gaussian_sigma(mean: wp.vec2, conic: wp.vec3, px: float, py: float) -> wp.ve
     return wp.vec3(sigma, dx, dy)
 
 
+@wp.func
+def alpha_at(mean: wp.vec2, conic: wp.vec3, opacity: float, px: float, py: float) -> float:
+    """The Gaussian's alpha at pixel centre (px, py), 0 where the blend skips it
+    (``sigma < 0`` or ``alpha < ALPHA_MIN``)."""
+    sigma = gaussian_sigma(mean, conic, px, py)[0]
+    alpha = wp.min(ALPHA_MAX, opacity * wp.exp(-sigma))
+    if sigma < 0.0 or alpha < ALPHA_MIN:
+        return 0.0
+    return alpha
+
+
 @wp.kernel
 def blend_forward(
     ranges: wp.array2d(dtype=wp.int32),
@@ -63,8 +74,9 @@ def blend_forward(
     out_t: wp.array(dtype=float),
     out_last: wp.array(dtype=wp.int32),
 ):
-    """Blend one pixel; writes premultiplied rgb, depth, final transmittance and the index (in
-    the sorted list) of the last Gaussian blended, -1 if none. Outputs are [H*W], row-major."""
+    """Blend one pixel (the CPU's kernel: one thread a pixel, reading Gaussians from global
+    memory); writes premultiplied rgb, depth, final transmittance and the index (in the sorted
+    list) of the last Gaussian blended, -1 if none. Outputs are [H*W], row-major."""
     pix = pixel_of(wp.tid(), tile_size, tiles_x)
     x = pix[0]
     y = pix[1]
@@ -72,20 +84,15 @@ def blend_forward(
         return
     px = float(x) + 0.5
     py = float(y) + 0.5
-    start = ranges[pix[2], 0]
-    end = ranges[pix[2], 1]
 
     t = float(1.0)
     rgb = wp.vec3(0.0, 0.0, 0.0)
     depth = float(0.0)
     last = int(-1)
-    for k in range(start, end):
+    for k in range(ranges[pix[2], 0], ranges[pix[2], 1]):
         g = gauss_ids[k]
-        s = gaussian_sigma(means2d[g], conics[g], px, py)
-        if s[0] < 0.0:
-            continue
-        alpha = wp.min(ALPHA_MAX, opacities[g] * wp.exp(-s[0]))
-        if alpha < ALPHA_MIN:
+        alpha = alpha_at(means2d[g], conics[g], opacities[g], px, py)
+        if alpha == 0.0:
             continue
         t_next = t * (1.0 - alpha)
         if t_next <= T_MIN:
@@ -101,6 +108,87 @@ def blend_forward(
     out_depth[p] = depth
     out_t[p] = t
     out_last[p] = wp.int32(last)
+
+
+@functools.cache
+def blend_forward_staged(block: int):
+    """``blend_forward`` for CUDA blocks of ``block`` threads (part of one tile): the block
+    walks its tile's list in batches of ``block`` Gaussians whose ids, means, conics and
+    opacities it first gathers into shared memory together (one element per thread), so that a
+    pixel reads them from there, not from global memory; it stops when every pixel of the block
+    is done (``T`` below ``T_MIN`` or outside the image). Same outputs, same float operations in
+    the same order, as ``blend_forward``.
+
+    Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)``.
+    """
+
+    @wp.kernel(module="unique")
+    def blend_forward_staged_kernel(
+        ranges: wp.array2d(dtype=wp.int32),
+        gauss_ids: wp.array(dtype=wp.int32),
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        colors: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        depths: wp.array(dtype=float),
+        width: int,
+        height: int,
+        tile_size: int,
+        tiles_x: int,
+        out_rgb: wp.array(dtype=wp.vec3),
+        out_depth: wp.array(dtype=float),
+        out_t: wp.array(dtype=float),
+        out_last: wp.array(dtype=wp.int32),
+    ):
+        blk, lane = wp.tid()
+        pix = pixel_of(blk * wp.static(block) + lane, tile_size, tiles_x)
+        x = pix[0]
+        y = pix[1]
+        inside = x < width and y < height
+        px = float(x) + 0.5
+        py = float(y) + 0.5
+        start = ranges[pix[2], 0]
+        end = ranges[pix[2], 1]
+
+        t = float(1.0)
+        rgb = wp.vec3(0.0, 0.0, 0.0)
+        depth = float(0.0)
+        last = int(-1)
+        done = int(0)
+        if not inside:
+            done = 1
+        for batch in range((end - start + wp.static(block) - 1) // wp.static(block)):
+            if wp.tile_sum(wp.tile(done))[0] == wp.static(block):
+                break
+            base = start + batch * wp.static(block)
+            ids = wp.tile_load(gauss_ids, shape=(wp.static(block),), offset=(base,), storage="shared")
+            s_means = wp.tile_load_indexed(means2d, indices=ids, shape=(wp.static(block),), storage="shared")
+            s_conics = wp.tile_load_indexed(conics, indices=ids, shape=(wp.static(block),), storage="shared")
+            s_opac = wp.tile_load_indexed(opacities, indices=ids, shape=(wp.static(block),), storage="shared")
+            if done == 0:
+                for j in range(wp.min(wp.static(block), end - base)):
+                    alpha = alpha_at(s_means[j], s_conics[j], s_opac[j], px, py)
+                    if alpha == 0.0:
+                        continue
+                    t_next = t * (1.0 - alpha)
+                    if t_next <= T_MIN:
+                        done = 1
+                        break
+                    g = ids[j]
+                    w = alpha * t
+                    rgb = rgb + w * colors[g]
+                    depth = depth + w * depths[g]
+                    t = t_next
+                    last = base + j
+
+        if inside:
+            p = y * width + x
+            out_rgb[p] = rgb
+            out_depth[p] = depth
+            out_t[p] = t
+            out_last[p] = wp.int32(last)
+
+    return blend_forward_staged_kernel
 
 
 #: Per-Gaussian gradients of the blend, packed so that one block reduction and one atomic add

@@ -85,3 +85,53 @@ def test_cuda_blocks_never_straddle_tiles():
             assert (ts * ts) % b == 0 and b <= limit
     assert [_cuda_block(n, 256) for n in (256, 1024, 24 * 24, 17 * 17)] == [256, 256, 192, 17]
     assert [_cuda_block(n, 32) for n in (256, 64, 16, 9 * 9)] == [32, 32, 16, 27]
+
+
+@pytest.mark.parametrize("tile_size,n,spread,opacity", [(16, 600, 0.3, 0.9), (16, 800, 0.5, 0.01), (24, 800, 0.5, 0.01),
+                                                        (8, 400, 0.3, 0.9)])
+def test_staged_forward_equals_per_pixel_forward(tile_size, n, spread, opacity):
+    """The CUDA forward (batches of Gaussians staged in shared memory, a block stops when all
+    its pixels are done) gives bit for bit the CPU kernel's outputs, the last-blended index
+    that the backward starts from included: on saturated tiles (pixels stop early) and on
+    sparse ones (lists longer than a batch that no pixel finishes)."""
+    import warp as wp
+
+    from warpsky.kernels.blend import blend_forward, blend_forward_staged
+    from warpsky.ops import bin_gaussians, project_gaussians
+    from warpsky.ops.blend import _common_inputs, _cuda_block, FORWARD_BLOCK_MAX
+    from warpsky.ops.interop import to_warp
+
+    scene = random_scene(n=n, width=45, height=37, seed=n, spread=spread)
+    scene.opacities = torch.full_like(scene.opacities, opacity)
+    w, h = scene.width, scene.height
+    means2d, conics, depths, radii = project_gaussians(scene.means, scene.quats, scene.scales, scene.opacities,
+                                                       scene.viewmat, scene.K, w, h)
+    bins = bin_gaussians(means2d, conics, scene.opacities, radii, depths, w, h, tile_size)
+    per_tile = tile_size * tile_size
+    assert int((bins.ranges[:, 1] - bins.ranges[:, 0]).max()) > _cuda_block(per_tile, FORWARD_BLOCK_MAX), \
+        "some tile's list should span several batches"
+    common = _common_inputs(bins, means2d, conics, scene.colors, scene.opacities, depths, w, h)
+    dim = bins.tiles_x * bins.tiles_y * per_tile
+    results = []
+    for staged in (False, True):
+        out = [torch.full((w * h, 3), float("nan")), torch.full((w * h,), float("nan")),
+               torch.full((w * h,), float("nan")), torch.full((w * h,), -7, dtype=torch.int32)]
+        wouts = [to_warp(out[0], wp.vec3), to_warp(out[1]), to_warp(out[2]), to_warp(out[3])]
+        if staged:
+            old = wp.config.enable_cpu_blocks
+            wp.config.enable_cpu_blocks = True
+            block = _cuda_block(per_tile, FORWARD_BLOCK_MAX)
+            wp.launch_tiled(blend_forward_staged(block), dim=[dim // block], inputs=common, outputs=wouts,
+                            device="cpu", block_dim=block)
+            wp.config.enable_cpu_blocks = old
+        else:
+            wp.launch(blend_forward, dim=dim, inputs=common, outputs=wouts, device="cpu")
+        results.append(out)
+    plain, staged = results
+    t_final = plain[2]
+    if opacity > 0.5:
+        assert float(t_final.min()) <= 1e-3, "some pixels should stop early"
+    else:
+        assert float(t_final.min()) > 1e-4, "no pixel should stop early"
+    for a, b in zip(plain, staged):
+        assert torch.equal(a, b)

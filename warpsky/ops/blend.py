@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from warpsky.kernels.blend import CORE_GRADS, FULL_GRADS, blend_backward, blend_forward
+from warpsky.kernels.blend import CORE_GRADS, FULL_GRADS, blend_backward, blend_forward, blend_forward_staged
 
 from .binning import TileBins
 from .interop import on_stream, to_warp, warp_device
@@ -16,18 +16,27 @@ class _BlendTiles(torch.autograd.Function):
     def forward(ctx, means2d, conics, colors, opacities, depths, bins: TileBins, width, height, grad_sink):
         dev = means2d.device
         n_pix = width * height
-        rgb = torch.zeros(n_pix, 3, device=dev)
-        depth = torch.zeros(n_pix, device=dev)
-        t_final = torch.ones(n_pix, device=dev)
-        last = torch.full((n_pix,), -1, dtype=torch.int32, device=dev)
-        common = _common_inputs(bins, means2d, conics, colors, opacities, depths, width, height)
         per_tile = bins.tile_size * bins.tile_size
-        dim = bins.tiles_x * bins.tiles_y * per_tile
-        if bins.num_intersections:
+        if bins.num_intersections:  # every pixel is written
+            rgb = torch.empty(n_pix, 3, device=dev)
+            depth = torch.empty(n_pix, device=dev)
+            t_final = torch.empty(n_pix, device=dev)
+            last = torch.empty(n_pix, dtype=torch.int32, device=dev)
+            outputs = [to_warp(rgb, wp.vec3), to_warp(depth), to_warp(t_final), to_warp(last)]
+            common = _common_inputs(bins, means2d, conics, colors, opacities, depths, width, height)
+            dim = bins.tiles_x * bins.tiles_y * per_tile
+            block = _forward_block(dev, per_tile)
             with on_stream(dev):
-                wp.launch(blend_forward, dim=dim, inputs=common,
-                          outputs=[to_warp(rgb, wp.vec3), to_warp(depth), to_warp(t_final), to_warp(last)],
-                          device=warp_device(dev), block_dim=_block_dim(dev, per_tile))
+                if block is None:
+                    wp.launch(blend_forward, dim=dim, inputs=common, outputs=outputs, device=warp_device(dev))
+                else:
+                    wp.launch_tiled(blend_forward_staged(block), dim=[dim // block], inputs=common, outputs=outputs,
+                                    device=warp_device(dev), block_dim=block)
+        else:
+            rgb = torch.zeros(n_pix, 3, device=dev)
+            depth = torch.zeros(n_pix, device=dev)
+            t_final = torch.ones(n_pix, device=dev)
+            last = torch.full((n_pix,), -1, dtype=torch.int32, device=dev)
         ctx.save_for_backward(means2d, conics, colors, opacities, depths, t_final, last)
         ctx.bins = bins
         ctx.size = (width, height)
@@ -87,18 +96,22 @@ def _cuda_block(per_tile: int, limit: int) -> int:
     return max(d for d in range(1, min(per_tile, limit) + 1) if per_tile % d == 0)
 
 
+def _blocks_run(dev: torch.device) -> bool:
+    """Whether Warp runs real thread blocks: on CUDA, and on the CPU when
+    ``wp.config.enable_cpu_blocks`` is set (the tests use it to check the CUDA kernels there)."""
+    return dev.type == "cuda" or wp.config.enable_cpu_blocks
+
+
 def _reduction_block(dev: torch.device, per_tile: int) -> int:
-    """Threads per block of the backward: (part of) a tile on CUDA, and on the CPU when Warp
-    runs CPU blocks (``wp.config.enable_cpu_blocks``, which the tests use to check that path);
-    else 1 (one pixel per block, no reduction)."""
-    if dev.type == "cuda" or wp.config.enable_cpu_blocks:
-        return _cuda_block(per_tile, BACKWARD_BLOCK_MAX)
-    return 1
+    """Threads per block of the backward: (part of) a tile where blocks run, else 1 (one pixel
+    per block, no reduction: the CPU's choice)."""
+    return _cuda_block(per_tile, BACKWARD_BLOCK_MAX) if _blocks_run(dev) else 1
 
 
-def _block_dim(dev: torch.device, per_tile: int) -> int | None:
-    """CUDA blocks of (part of) one image tile for the forward; the CPU ignores blocks."""
-    return _cuda_block(per_tile, FORWARD_BLOCK_MAX) if dev.type == "cuda" else None
+def _forward_block(dev: torch.device, per_tile: int) -> int | None:
+    """Threads per block of the staged forward (``blend_forward_staged``) where blocks run,
+    else None: the CPU's one-pixel-a-thread ``blend_forward``."""
+    return _cuda_block(per_tile, FORWARD_BLOCK_MAX) if _blocks_run(dev) else None
 
 
 def _common_inputs(bins: TileBins, means2d, conics, colors, opacities, depths, width: int, height: int) -> list:
