@@ -163,6 +163,32 @@ def sort_time(count: int, end_bit: int, device, repeats: int) -> float:
     return statistics.median(ms[1:])
 
 
+def host_profile(params, viewmat, K, width, height, device, frames: int = 200, top: int = 18) -> None:
+    """Where the host's time per frame goes: forward+backward ``frames`` times under cProfile
+    (the functions with the most time of their own), beside the frame's wall time without the
+    profiler. Kernels are queued asynchronously, so on a small scene the wall time is the host's."""
+    import cProfile
+    import pstats
+
+    leaves = [p.detach().clone().requires_grad_() for p in params]
+
+    def frames_loop():
+        for _ in range(frames):
+            rgb, alpha, _ = warpsky.rasterize(*leaves, viewmat, K, width, height, validate=False)
+            (rgb.sum() + alpha.sum()).backward()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    frames_loop()
+    t0 = time.perf_counter()
+    frames_loop()
+    print(f"host profile {width}x{height}x{len(params[0])}: {1e3 * (time.perf_counter() - t0) / frames:.3f} ms "
+          "per forward+backward (wall, no profiler)")
+    prof = cProfile.Profile()
+    prof.runcall(frames_loop)
+    pstats.Stats(prof).sort_stats("tottime").print_stats(top)
+
+
 HEADER = ("| image | Gaussians | intersections | device | forward ms | fwd+bwd ms | peak MB | "
           "reference fwd+bwd ms (float64, CPU) | speed-up fwd+bwd |\n|---|---|---|---|---|---|---|---|---|")
 
@@ -194,10 +220,16 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true", help="also time each stage alone")
     ap.add_argument("--backward-block", type=int, nargs="+", default=None,
                     help="compare limits on the backward's CUDA block size (threads); the first is kept")
+    ap.add_argument("--host-profile", action="store_true", help="profile the host side of each size (cProfile)")
     args = ap.parse_args()
     device = torch.device(args.device)
     line = machine_line(device)
     print(line)
+    if args.host_profile:
+        for spec in args.sizes:
+            width, height, n = (int(v) for v in spec.split("x"))
+            host_profile(*bench_scene(n, width, height, device), width, height, device)
+        return
     if args.stages or args.backward_block:
         from warpsky.ops import blend
 

@@ -17,13 +17,13 @@ class _BlendTiles(torch.autograd.Function):
         dev = means2d.device
         n_pix = width * height
         per_tile = bins.tile_size * bins.tile_size
+        common = _common_inputs(bins, means2d, conics, colors, opacities, depths, width, height)
         if bins.num_intersections:  # every pixel is written
             rgb = torch.empty(n_pix, 3, device=dev)
             depth = torch.empty(n_pix, device=dev)
             t_final = torch.empty(n_pix, device=dev)
             last = torch.empty(n_pix, dtype=torch.int32, device=dev)
             outputs = [to_warp(rgb, wp.vec3), to_warp(depth), to_warp(t_final), to_warp(last)]
-            common = _common_inputs(bins, means2d, conics, colors, opacities, depths, width, height)
             dim = bins.tiles_x * bins.tiles_y * per_tile
             block = _forward_block(dev, per_tile)
             with on_stream(dev):
@@ -38,6 +38,7 @@ class _BlendTiles(torch.autograd.Function):
             t_final = torch.ones(n_pix, device=dev)
             last = torch.full((n_pix,), -1, dtype=torch.int32, device=dev)
         ctx.save_for_backward(means2d, conics, colors, opacities, depths, t_final, last)
+        ctx.common = common  # the same views serve the backward
         ctx.bins = bins
         ctx.size = (width, height)
         ctx.grad_sink = grad_sink
@@ -65,7 +66,7 @@ class _BlendTiles(torch.autograd.Function):
                 wp.launch_tiled(
                     kernel, dim=[bins.tiles_x * bins.tiles_y * per_tile // block],
                     inputs=[
-                        *_common_inputs(bins, means2d, conics, colors, opacities, depths, width, height),
+                        *ctx.common,
                         block, to_warp(t_final), to_warp(last),
                         to_warp(cot[0], wp.vec3), to_warp(cot[1]), to_warp(cot[2]), to_warp(packed, grad_vec),
                     ],

@@ -31,11 +31,31 @@ def to_warp_array(t: torch.Tensor, dtype=None) -> wp.array:
     return wp.from_torch(t.detach().contiguous(), dtype=dtype)
 
 
+_streams: dict[tuple[int, int], wp.Stream] = {}
+
+
+def _warp_stream(device: torch.device) -> wp.Stream:
+    """Warp's handle of torch's current stream on ``device``, made once per stream: making one
+    registers the stream with Warp and dropping it unregisters it, which every launch would
+    otherwise pay for."""
+    stream = torch.cuda.current_stream(device)
+    key = (stream.device_index, stream.cuda_stream)
+    if key not in _streams:
+        _streams[key] = wp.stream_from_torch(stream)
+    return _streams[key]
+
+
 @contextlib.contextmanager
 def on_stream(device: torch.device):
-    """Launch Warp kernels on torch's current stream of ``device`` (no-op on the CPU)."""
-    if device.type == "cuda":
-        with wp.ScopedStream(wp.stream_from_torch(device)):
-            yield
-    else:
+    """Launch Warp kernels on torch's current stream of ``device`` (no-op on the CPU, and when
+    Warp already launches there). No device-side wait is added on entry: warpsky queues all its
+    work, torch's and Warp's, on that one stream, which orders it."""
+    if device.type != "cuda":
+        yield
+        return
+    stream = _warp_stream(device)
+    if stream.device.stream is stream:
+        yield
+        return
+    with wp.ScopedStream(stream, sync_enter=False):
         yield

@@ -30,7 +30,7 @@ class _ProjectGaussians(torch.autograd.Function):
                 wp.launch(_project_kernel, dim=n, inputs=inputs, outputs=outputs, device=warp_device(dev))
         ctx.mark_non_differentiable(radii)
         ctx.save_for_backward(means, quats, scales, opacities, viewmat, K)
-        ctx.scalars = (int(width), int(height), float(near_plane), float(far_plane), float(eps2d))
+        ctx.inputs = inputs  # the same views serve the backward
         ctx.outputs = outputs
         return means2d, conics, depths, radii
 
@@ -41,10 +41,6 @@ class _ProjectGaussians(torch.autograd.Function):
         dev = means.device
         grads = [torch.zeros_like(t) for t in (means, quats, scales, opacities)]
         if n:
-            inputs = [
-                to_warp(means, wp.vec3), to_warp(quats, wp.vec4), to_warp(scales, wp.vec3), to_warp(opacities),
-                to_warp(viewmat.reshape(1, 4, 4), wp.mat44), to_warp(K.reshape(1, 3, 3), wp.mat33), *ctx.scalars,
-            ]
             adj_inputs = [
                 to_warp(grads[0], wp.vec3), to_warp(grads[1], wp.vec4), to_warp(grads[2], wp.vec3), to_warp(grads[3]),
                 # No adjoints for the camera: with an array there, every thread would add into
@@ -57,7 +53,7 @@ class _ProjectGaussians(torch.autograd.Function):
             ]
             with on_stream(dev):
                 wp.launch(
-                    _project_kernel, dim=n, inputs=inputs, outputs=ctx.outputs, adj_inputs=adj_inputs,
+                    _project_kernel, dim=n, inputs=ctx.inputs, outputs=ctx.outputs, adj_inputs=adj_inputs,
                     adj_outputs=adj_outputs, adjoint=True, device=warp_device(dev),
                 )
         return (*grads, None, None, None, None, None, None, None)
