@@ -2,16 +2,19 @@
 
 Pipeline (driven by ``warpsky.ops.binning``):
 
-1. ``count_tiles``: tiles touched per Gaussian (0 when culled);
-2. an inclusive prefix sum of the counts (``wp.utils.array_scan``) gives each Gaussian's end
+1. ``depth_keys`` and ``wp.utils.radix_sort_pairs``: the Gaussians in depth order, front to
+   back, by the bit patterns of their (positive) float32 depths, which sort like the floats
+   (culled Gaussians get key 0: they touch no tile). The sort is stable: equal depths keep the
+   index order.
+2. ``count_tiles``: tiles touched per Gaussian, in that order (0 when culled);
+3. an inclusive prefix sum of the counts (``wp.utils.array_scan``) gives each Gaussian's end
    offset in the intersection list; the last entry is the list's length;
-3. ``emit_intersections``: one int64 key per (tile, Gaussian): the tile id above the low
-   ``depth_key_bits`` bits, which hold the float32 bit pattern of the (positive) depth minus the
-   smallest one in the frame (positive floats' bit patterns sort like the floats, so this is
-   exact); the value is the Gaussian's index;
-4. ``wp.utils.radix_sort_pairs`` over the bits in use only (depth range plus tile id: at
-   1M Gaussians in 1920x1080, depths 2-8, 38 bits and five 8-bit passes instead of 45 and six);
-5. ``tile_ranges``: [start, end) of each tile's run in the sorted list.
+4. ``emit_intersections``: one int32 key per (tile, Gaussian), the tile id, with the Gaussian's
+   index as value, written in depth order;
+5. a stable ``wp.utils.radix_sort_pairs`` over the tile id's bits only (13 bits at 1920x1080
+   with 16 px tiles: two 8-bit passes over 4-byte keys), which keeps each tile's run in depth
+   order. Sorting (tile, depth) 64-bit keys instead took five passes over 8-byte keys;
+6. ``tile_ranges``: [start, end) of each tile's run in the sorted list.
 
 Which tiles a Gaussian touches is decided exactly, not by a bounding square: a tile is listed
 when the Gaussian's footprint ellipse (``warpsky.kernels.footprint``) meets the rectangle of its
@@ -25,7 +28,22 @@ from .footprint import footprint_of, footprint_rows, row_span
 
 
 @wp.kernel
+def depth_keys(
+    depth_bits: wp.array(dtype=wp.int32),
+    radii: wp.array(dtype=wp.int32),
+    keys: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+):
+    """Sort input for the depth order: ``keys[i]`` the depth's float32 bit pattern (0 when
+    culled), ``order[i] = i``."""
+    i = wp.tid()
+    keys[i] = wp.where(radii[i] > 0, depth_bits[i], 0)
+    order[i] = i
+
+
+@wp.kernel
 def count_tiles(
+    order: wp.array(dtype=wp.int32),
     means2d: wp.array(dtype=wp.vec2),
     conics: wp.array(dtype=wp.vec3),
     opacities: wp.array(dtype=float),
@@ -37,9 +55,11 @@ def count_tiles(
     tiles_y: int,
     counts: wp.array(dtype=wp.int32),
 ):
-    """``counts[i]``: number of tiles Gaussian ``i``'s footprint touches (0 when culled)."""
-    i = wp.tid()
-    counts[i] = 0
+    """``counts[j]``: number of tiles that Gaussian ``order[j]``'s footprint touches (0 when
+    culled)."""
+    j = wp.tid()
+    i = order[j]
+    counts[j] = 0
     if radii[i] <= 0:
         return
     f = footprint_of(means2d[i], conics[i], opacities[i])
@@ -48,18 +68,16 @@ def count_tiles(
     for ty in range(rows[0], rows[1]):
         span = row_span(f, ty, tile_size, width, height)
         n += wp.max(span[1] - span[0], 0)
-    counts[i] = n
+    counts[j] = n
 
 
 @wp.kernel
 def emit_intersections(
+    order: wp.array(dtype=wp.int32),
     means2d: wp.array(dtype=wp.vec2),
     conics: wp.array(dtype=wp.vec3),
     opacities: wp.array(dtype=float),
     radii: wp.array(dtype=wp.int32),
-    depth_bits: wp.array(dtype=wp.int32),
-    min_depth_bits: int,
-    depth_key_bits: int,
     ends: wp.array(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
     tile_size: int,
@@ -67,45 +85,44 @@ def emit_intersections(
     height: int,
     tiles_x: int,
     tiles_y: int,
-    keys: wp.array(dtype=wp.int64),
+    keys: wp.array(dtype=wp.int32),
     values: wp.array(dtype=wp.int32),
 ):
-    """Write Gaussian ``i``'s (tile, depth) keys at ``[ends[i] - counts[i], ends[i])``, for the
-    same tiles, in the same order, as ``count_tiles`` counted."""
-    i = wp.tid()
-    if counts[i] == 0:
+    """Write Gaussian ``order[j]``'s tile ids (keys) and index (values) at
+    ``[ends[j] - counts[j], ends[j])``, for the same tiles, in the same order, as
+    ``count_tiles`` counted."""
+    j = wp.tid()
+    if counts[j] == 0:
         return
+    i = order[j]
     f = footprint_of(means2d[i], conics[i], opacities[i])
     rows = footprint_rows(f, int(radii[i]), tile_size, tiles_y)
-    k = ends[i] - counts[i]
-    low = wp.int64(depth_bits[i] - min_depth_bits)
-    shift = wp.int64(depth_key_bits)
+    k = ends[j] - counts[j]
     for ty in range(rows[0], rows[1]):
         span = row_span(f, ty, tile_size, width, height)
         for tx in range(span[0], span[1]):
-            keys[k] = (wp.int64(ty * tiles_x + tx) << shift) | low
-            values[k] = wp.int32(i)
+            keys[k] = ty * tiles_x + tx
+            values[k] = i
             k += 1
 
 
 @wp.kernel
 def tile_ranges(
-    keys: wp.array(dtype=wp.int64),
+    keys: wp.array(dtype=wp.int32),
     count: int,
-    depth_key_bits: int,
     ranges: wp.array2d(dtype=wp.int32),
 ):
-    """``ranges[t]`` = [start, end) of tile ``t`` in the sorted keys; untouched tiles keep (0, 0).
+    """``ranges[t]`` = [start, end) of tile ``t`` in the sorted keys (tile ids); untouched
+    tiles keep (0, 0).
 
     Each entry is written by exactly one thread (the first or last of its run), so no atomics.
     """
     k = wp.tid()
-    shift = wp.int64(depth_key_bits)
-    tile = int(keys[k] >> shift)
+    tile = keys[k]
     if k == 0:
         ranges[tile, 0] = 0
     else:
-        prev = int(keys[k - 1] >> shift)
+        prev = keys[k - 1]
         if prev != tile:
             ranges[prev, 1] = k
             ranges[tile, 0] = k

@@ -89,49 +89,56 @@ def test_cuda_blocks_never_straddle_tiles():
 
 @pytest.mark.parametrize("tile_size,n,spread,opacity", [(16, 600, 0.3, 0.9), (16, 800, 0.5, 0.01), (24, 800, 0.5, 0.01),
                                                         (8, 400, 0.3, 0.9)])
-def test_staged_forward_equals_per_pixel_forward(tile_size, n, spread, opacity):
+def test_staged_forward_equals_per_pixel_forward(device, tile_size, n, spread, opacity):
     """The CUDA forward (batches of Gaussians staged in shared memory, a block stops when all
-    its pixels are done) gives bit for bit the CPU kernel's outputs, the last-blended index
-    that the backward starts from included: on saturated tiles (pixels stop early) and on
-    sparse ones (lists longer than a batch that no pixel finishes)."""
+    its pixels are done) gives the per-pixel kernel's outputs, the last-blended index that the
+    backward starts from included: on saturated tiles (pixels stop early) and on sparse ones
+    (lists longer than a batch that no pixel finishes). Bit for bit on the CPU (run with CPU
+    blocks); on a GPU the compiler may contract the two kernels' float operations differently,
+    so colours and depths there agree to float32 rounding and the last indices exactly."""
     import warp as wp
 
     from warpsky.kernels.blend import blend_forward, blend_forward_staged
     from warpsky.ops import bin_gaussians, project_gaussians
-    from warpsky.ops.blend import _common_inputs, _cuda_block, FORWARD_BLOCK_MAX
-    from warpsky.ops.interop import to_warp
+    from warpsky.ops.blend import FORWARD_BLOCK_MAX, _common_inputs, _cuda_block
+    from warpsky.ops.interop import on_stream, to_warp, warp_device
 
-    scene = random_scene(n=n, width=45, height=37, seed=n, spread=spread)
+    scene = random_scene(n=n, width=45, height=37, seed=n, spread=spread, device=device)
     scene.opacities = torch.full_like(scene.opacities, opacity)
     w, h = scene.width, scene.height
     means2d, conics, depths, radii = project_gaussians(scene.means, scene.quats, scene.scales, scene.opacities,
                                                        scene.viewmat, scene.K, w, h)
     bins = bin_gaussians(means2d, conics, scene.opacities, radii, depths, w, h, tile_size)
     per_tile = tile_size * tile_size
-    assert int((bins.ranges[:, 1] - bins.ranges[:, 0]).max()) > _cuda_block(per_tile, FORWARD_BLOCK_MAX), \
-        "some tile's list should span several batches"
+    block = _cuda_block(per_tile, FORWARD_BLOCK_MAX)
+    assert int((bins.ranges[:, 1] - bins.ranges[:, 0]).max()) > block, "some tile's list should span several batches"
     common = _common_inputs(bins, means2d, conics, scene.colors, scene.opacities, depths, w, h)
     dim = bins.tiles_x * bins.tiles_y * per_tile
     results = []
     for staged in (False, True):
-        out = [torch.full((w * h, 3), float("nan")), torch.full((w * h,), float("nan")),
-               torch.full((w * h,), float("nan")), torch.full((w * h,), -7, dtype=torch.int32)]
+        out = [torch.full((w * h, 3), float("nan"), device=device), torch.full((w * h,), float("nan"), device=device),
+               torch.full((w * h,), float("nan"), device=device),
+               torch.full((w * h,), -7, dtype=torch.int32, device=device)]
         wouts = [to_warp(out[0], wp.vec3), to_warp(out[1]), to_warp(out[2]), to_warp(out[3])]
-        if staged:
-            old = wp.config.enable_cpu_blocks
-            wp.config.enable_cpu_blocks = True
-            block = _cuda_block(per_tile, FORWARD_BLOCK_MAX)
-            wp.launch_tiled(blend_forward_staged(block), dim=[dim // block], inputs=common, outputs=wouts,
-                            device="cpu", block_dim=block)
-            wp.config.enable_cpu_blocks = old
-        else:
-            wp.launch(blend_forward, dim=dim, inputs=common, outputs=wouts, device="cpu")
-        results.append(out)
+        old = wp.config.enable_cpu_blocks
+        wp.config.enable_cpu_blocks = staged
+        with on_stream(device):
+            if staged:
+                wp.launch_tiled(blend_forward_staged(block), dim=[dim // block], inputs=common, outputs=wouts,
+                                device=warp_device(device), block_dim=block)
+            else:
+                wp.launch(blend_forward, dim=dim, inputs=common, outputs=wouts, device=warp_device(device))
+        wp.config.enable_cpu_blocks = old
+        results.append([t.cpu() for t in out])
     plain, staged = results
     t_final = plain[2]
     if opacity > 0.5:
         assert float(t_final.min()) <= 1e-3, "some pixels should stop early"
     else:
         assert float(t_final.min()) > 1e-4, "no pixel should stop early"
-    for a, b in zip(plain, staged):
-        assert torch.equal(a, b)
+    assert torch.equal(plain[3], staged[3]), "last-blended indices"
+    for a, b in zip(plain[:3], staged[:3]):
+        if device.type == "cpu":
+            assert torch.equal(a, b)
+        else:
+            torch.testing.assert_close(b, a, rtol=1e-6, atol=1e-7)

@@ -170,9 +170,8 @@ def test_binning_matches_brute_force(device, anisotropic):
         assert got == want, f"tile {t}"
         total += len(want)
     assert bins.num_intersections == total > 80
-    # the sort orders the depth range's bits and the tile id's, no more
-    bits = z[radii > 0].contiguous().view(torch.int32)
-    assert bins.sort_bits == int(bits.max() - bits.min()).bit_length() + 4  # 15 tiles: 4 bits
+    # the intersections' sort orders the tile id's bits, no more (the depth order comes first)
+    assert bins.sort_bits == 4  # 15 tiles
 
 
 def test_binning_keeps_every_drawn_pixel(device):

@@ -27,7 +27,7 @@ class TileBins:
     tiles_y: int
     tile_size: int
     sort_bits: int = 0
-    """Key bits the radix sort ordered (depth range plus tile id)."""
+    """Key bits the tile sort ordered (the tile id's)."""
 
     @property
     def num_intersections(self) -> int:
@@ -40,9 +40,10 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
     means2d [N,2] [px], conics [N,3] [1/px^2], opacities [N], radii [N] int32 (0: culled),
     depths [N] (positive where radius > 0). A Gaussian is listed in the tiles its footprint
     ellipse touches (see ``warpsky.kernels.binning``), the pixels where the blend can draw it.
-    The one host sync of a frame happens here: the intersection count (the last prefix sum) and
-    the range of the visible depths' bit patterns are read back together, to size the key
-    buffers (2x count, as the radix sort needs) and the sort. Everything else stays on the device.
+    The Gaussians are put in depth order first (one sort of N keys); their intersections are
+    emitted in that order and then sorted by tile alone, stably. The one host sync of a frame
+    happens here: the intersection count (the last prefix sum) is read back to size the key
+    buffers (2x count, as the radix sort needs). Everything else stays on the device.
     """
     dev = means2d.device
     wdev = warp_device(dev)
@@ -54,36 +55,30 @@ def bin_gaussians(means2d, conics, opacities, radii, depths, width: int, height:
     empty = TileBins(ranges, torch.zeros(0, dtype=torch.int32, device=dev), tiles_x, tiles_y, tile_size)
     if n == 0:
         return empty
-    w_means2d = to_warp(means2d, wp.vec2)
-    w_conics = to_warp(conics, wp.vec3)
-    w_opacities = to_warp(opacities)
-    w_radii = to_warp(radii)
     grid = [tile_size, width, height, tiles_x, tiles_y]
+    gaussians = [to_warp(means2d, wp.vec2), to_warp(conics, wp.vec3), to_warp(opacities), to_warp(radii)]
+    depth_order = torch.empty(2, 2 * n, dtype=torch.int32, device=dev)  # sort keys, Gaussian indices
     counts = torch.empty(n, dtype=torch.int32, device=dev)
     ends = torch.empty(n, dtype=torch.int32, device=dev)
+    w_order = to_warp(depth_order[1])
     with on_stream(dev):
-        wp.launch(K.count_tiles, dim=n, inputs=[w_means2d, w_conics, w_opacities, w_radii, *grid],
-                  outputs=[to_warp(counts)], device=wdev)
+        wp.launch(K.depth_keys, dim=n, inputs=[to_warp(depths.detach().contiguous().view(torch.int32)), gaussians[3]],
+                  outputs=[to_warp(depth_order[0]), w_order], device=wdev)
+        wp.utils.radix_sort_pairs(to_warp_array(depth_order[0]), to_warp_array(depth_order[1]), n, begin_bit=0,
+                                  end_bit=31)  # positive floats: the sign bit is 0
+        wp.launch(K.count_tiles, dim=n, inputs=[w_order, *gaussians, *grid], outputs=[to_warp(counts)], device=wdev)
         wp.utils.array_scan(to_warp_array(counts), to_warp_array(ends), inclusive=True)
-    depth_bits = depths.detach().contiguous().view(torch.int32)
-    visible = radii > 0
-    lowest = torch.where(visible, depth_bits, torch.iinfo(torch.int32).max).min()
-    highest = torch.where(visible, depth_bits, 0).max()
-    total, lowest, highest = torch.stack([ends[-1], lowest, highest]).tolist()  # the frame's one host sync
+    total = int(ends[-1])  # the frame's one host sync
     if total == 0:
         return empty
-    depth_key_bits = max(1, (highest - lowest).bit_length())
-    sort_bits = depth_key_bits + max(1, (n_tiles - 1).bit_length())
-    keys = torch.empty(2 * total, dtype=torch.int64, device=dev)
+    sort_bits = max(1, (n_tiles - 1).bit_length())
+    keys = torch.empty(2 * total, dtype=torch.int32, device=dev)
     ids = torch.empty(2 * total, dtype=torch.int32, device=dev)
     w_keys = to_warp_array(keys)
     w_ids = to_warp_array(ids)
     with on_stream(dev):
-        wp.launch(K.emit_intersections, dim=n,
-                  inputs=[w_means2d, w_conics, w_opacities, w_radii, to_warp(depth_bits), lowest, depth_key_bits,
-                          to_warp(ends), to_warp(counts), *grid],
+        wp.launch(K.emit_intersections, dim=n, inputs=[w_order, *gaussians, to_warp(ends), to_warp(counts), *grid],
                   outputs=[w_keys, w_ids], device=wdev)
         wp.utils.radix_sort_pairs(w_keys, w_ids, total, begin_bit=0, end_bit=sort_bits)
-        wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total, depth_key_bits], outputs=[to_warp(ranges)],
-                  device=wdev)
+        wp.launch(K.tile_ranges, dim=total, inputs=[w_keys, total], outputs=[to_warp(ranges)], device=wdev)
     return TileBins(ranges, ids[:total], tiles_x, tiles_y, tile_size, sort_bits)
