@@ -144,17 +144,18 @@ def stage_times(params, viewmat, K, width, height, device, repeats: int) -> dict
         g = [t if t is not None else torch.zeros_like(z) for t in box["g"]]
         out["project_bwd"].append(timer(lambda: torch.autograd.grad([m2, cn, z], [means, quats, scales], g)))
     times = {k: statistics.median(v[1:]) for k, v in out.items()}
-    times["of which sort"] = sort_time(box["b"].num_intersections, box["b"].sort_bits, device, repeats)
+    times["of which tile sort"] = sort_time(box["b"].num_intersections, box["b"].sort_bits, device, repeats)
     return times
 
 
 def sort_time(count: int, end_bit: int, device, repeats: int) -> float:
-    """Median ms of the radix sort alone on ``count`` random keys of ``end_bit`` bits."""
+    """Median ms of the radix sort alone on ``count`` random int32 keys of ``end_bit`` bits with
+    int32 values (the binning's tile sort)."""
     import warp as wp
 
     timer = Timer(device)
-    src = torch.randint(0, 2**end_bit, (count,), dtype=torch.int64, device=device)
-    keys = torch.empty(2 * count, dtype=torch.int64, device=device)
+    src = torch.randint(0, 2**end_bit, (count,), dtype=torch.int32, device=device)
+    keys = torch.empty(2 * count, dtype=torch.int32, device=device)
     vals = torch.empty(2 * count, dtype=torch.int32, device=device)
     ms = []
     for _ in range(repeats + 1):
