@@ -12,6 +12,7 @@ from warpsky.losses import (
     mutual_distillation,
     sky_aware_loss,
     sky_opacity_loss,
+    static_opacity_loss,
     total_variation,
 )
 from warpsky.models.compose import compose_sky, pixel_ray_directions
@@ -67,6 +68,35 @@ def test_sky_opacity_loss():
     assert sky_opacity_loss(half, sky, eps).item() == pytest.approx(expected, rel=1e-6)
 
 
+def test_static_opacity_loss():
+    static = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
+    eps = 1e-6
+    assert static_opacity_loss(torch.ones(2, 2, 1), static, eps).item() == 0.0
+    assert static_opacity_loss(torch.zeros(2, 2, 1), static, eps).item() == pytest.approx(-math.log(eps), rel=1e-6)
+    zeros_off_static = torch.tensor([[[1.0], [1.0]], [[0.0], [0.0]]])
+    assert static_opacity_loss(zeros_off_static, static, eps).item() == 0.0
+    half = torch.tensor([[[0.5], [1.0]], [[0.0], [0.0]]])
+    expected = -math.log(eps + (1 - eps) * 0.5) / 2
+    assert static_opacity_loss(half, static, eps).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_sky_aware_loss_opaque_static_term():
+    """The static half of L_o reads the pixels that are neither sky nor transient, and the
+    switch removes it (the paper's L_o)."""
+    from warpsky.config import LossConfig
+
+    pred = target = torch.zeros(2, 2, 3)
+    alpha = torch.full((2, 2, 1), 0.5)
+    sky = torch.tensor([[1.0, 0.0], [0.0, 0.0]])
+    transient = torch.tensor([[0.0, 1.0], [0.0, 0.0]])
+    l = torch.zeros(1, 4)
+    on = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, LossConfig(lambda_opaque=0.5))
+    assert on["opaque"].item() == pytest.approx(-math.log(1e-6 + (1 - 1e-6) * 0.5), rel=1e-6)  # two static pixels
+    assert on["total"].item() == pytest.approx(0.01 * on["opacity"].item() + 0.5 * on["opaque"].item(), rel=1e-6)
+    off = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, LossConfig(opaque_static=False))
+    assert "opaque" not in off
+
+
 def test_total_variation():
     const = torch.full((6, 2, 4, 4), 0.7)
     assert total_variation(const).item() == 0.0
@@ -114,7 +144,10 @@ def test_sky_aware_loss_weights_and_switches():
     t = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, cfg)
     assert t["l1"] == masked_l1(pred, target, ~transient)
     assert t["opacity"] == sky_opacity_loss(alpha, sky, cfg.opacity_eps)
-    expected = 0.8 * t["l1"] + 0.2 * t["dssim"] + 0.01 * t["opacity"] + 0.01 * t["tv"] + 0.1 * t["md"]
+    # the static half of L_o: the pixels neither transient nor sky
+    assert t["opaque"] == static_opacity_loss(alpha, (~transient).float() * (1 - sky), cfg.opacity_eps)
+    expected = (0.8 * t["l1"] + 0.2 * t["dssim"] + 0.01 * t["opacity"] + 0.01 * t["opaque"] + 0.01 * t["tv"]
+                + 0.1 * t["md"])
     torch.testing.assert_close(t["total"], expected)
     off = LossConfig(tv=False, mutual_distillation=False, pseudo_masks=False)
     t_off = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, off, sky_module=False)

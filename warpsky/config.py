@@ -92,6 +92,8 @@ class LossConfig:
     """lambda2: masked (1 - SSIM) on non-transient pixels."""
     lambda_opacity: float = 0.01
     """lambda3: sky opacity loss L_o = -mean_sky log(1 - (1 - eps) O)."""
+    lambda_opaque: float = 0.01
+    """Weight of L_o's static half (``opaque_static``): -mean_static log(eps + (1 - eps) O)."""
     lambda_tv: float = 0.01
     """lambda4: seamless total variation of T_sky."""
     lambda_md: float = 0.1
@@ -101,6 +103,10 @@ class LossConfig:
     opacity_eps: float = 1e-6
     """eps of L_o: bounds it by -log(eps) at O = 1."""
 
+    opaque_static: bool = True
+    """Past the paper: L_o also pushes O to 1 on static pixels (its cross-entropy both ways), so
+    that the sky behind the Gaussians cannot paint the ground. Off ("w/o opaque static"): the
+    paper's L_o, sky pixels only."""
     tv: bool = True
     """Off ("w/o TV"): no TV term."""
     mutual_distillation: bool = True
@@ -110,7 +116,7 @@ class LossConfig:
     included); sky and building masks still feed the encoders and L_o."""
 
     def __post_init__(self):
-        for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_tv", "lambda_md"):
+        for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_opaque", "lambda_tv", "lambda_md"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LossConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.ssim_window < 1 or self.ssim_window % 2 == 0:
@@ -125,6 +131,7 @@ ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
     "no_implicit_cubemap": {"model": {"implicit_cubemap": False}},
     "no_fine_sky_encoder": {"model": {"fine_sky_encoder": False}},
     "no_feature": {"model": {"gaussian_features": False}},
+    "no_opaque_static": {"loss": {"opaque_static": False}},
     "no_tv": {"loss": {"tv": False}},
     "no_mutual_distillation": {"loss": {"mutual_distillation": False}},
     "no_pseudo_masks": {"loss": {"pseudo_masks": False}},

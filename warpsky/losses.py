@@ -66,6 +66,23 @@ def sky_opacity_loss(alpha: torch.Tensor, sky_mask: torch.Tensor, eps: float = 1
     return (w * ce).sum() / w.sum().clamp_min(1e-12)
 
 
+def static_opacity_loss(alpha: torch.Tensor, static_mask: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """L_o's other half: -mean over static pixels of log(eps + (1 - eps) O), O = accumulated
+    opacity [..., H, W, 1]: the cross-entropy of O against the target "opaque" where the photo
+    shows the static scene (neither sky nor transient). 0 at O = 1, -log(eps) at O = 0.
+
+    Not in the paper. Without it the sky, composed behind the Gaussians, can paint the ground:
+    trained runs on the generated scene let the cubemap's lower hemisphere show through
+    half-transparent ground Gaussians, which does not carry over to held-out photos (another
+    appearance gives another "ground"); docs/results.md.
+    """
+    if alpha.shape[-1] != 1:
+        raise ValueError(f"alpha must be [..., H, W, 1], got {tuple(alpha.shape)}")
+    w = _mask(static_mask, alpha, "static_mask")
+    ce = -torch.log(eps + (1.0 - eps) * alpha)
+    return (w * ce).sum() / w.sum().clamp_min(1e-12)
+
+
 def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tensor:
     """TV of a cubemap [..., 6, C, L, L]: mean squared difference of horizontally adjacent
     texels plus that of vertically adjacent texels.
@@ -106,8 +123,9 @@ def sky_aware_loss(
     *,
     sky_module: bool = True,
 ) -> dict[str, torch.Tensor]:
-    """All terms and ``"total"`` = lambda1 L1 + lambda2 (1 - SSIM) + lambda3 L_o + lambda4 TV +
-    lambda5 L_md for one composed image ``pred`` [H, W, 3] against the photo ``target``.
+    """All terms and ``"total"`` = lambda1 L1 + lambda2 (1 - SSIM) + lambda3 L_o (+ lambda_opaque
+    times its static half, ``LossConfig.opaque_static``) + lambda4 TV + lambda5 L_md for one
+    composed image ``pred`` [H, W, 3] against the photo ``target``.
 
     ``transient_mask`` marks pixels to ignore (people, cars: neither sky nor static); ``alpha`` is
     the accumulated Gaussian opacity [H, W, 1]; ``implicit_cubemap`` is T_sky [6, C, L, L], None
@@ -122,6 +140,10 @@ def sky_aware_loss(
     if sky_module:
         terms["opacity"] = sky_opacity_loss(alpha, sky_mask, cfg.opacity_eps)
         weights["opacity"] = cfg.lambda_opacity
+        if cfg.opaque_static:
+            static = (1.0 - _mask(transient_mask, alpha, "transient_mask")) * (1.0 - _mask(sky_mask, alpha, "sky_mask"))
+            terms["opaque"] = static_opacity_loss(alpha, static, cfg.opacity_eps)
+            weights["opaque"] = cfg.lambda_opaque
     if cfg.tv and implicit_cubemap is not None:
         terms["tv"] = total_variation(implicit_cubemap)
         weights["tv"] = cfg.lambda_tv
