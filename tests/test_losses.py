@@ -140,7 +140,8 @@ def test_sky_aware_loss_weights_and_switches():
     sky[2:4] = 1
     l_s, l_b = torch.rand(1, 4, generator=g), torch.rand(1, 4, generator=g)
     T = torch.rand(6, 2, 3, 3, generator=g)
-    cfg = LossConfig()
+    cfg = LossConfig(mutual_distillation=True)
+    assert not LossConfig().mutual_distillation, "the paper's L_md is off by default (it collapses l_b)"
     t = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, cfg)
     assert t["l1"] == masked_l1(pred, target, ~transient)
     assert t["opacity"] == sky_opacity_loss(alpha, sky, cfg.opacity_eps)

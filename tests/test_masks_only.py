@@ -49,7 +49,8 @@ def test_masks_only_loss_ignores_transient_pixels(synth_scene):
 
 def test_mutual_distillation_without_encoders_is_refused(synth_scene):
     cfg = preset("fast")
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, appearance_model=False))
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, appearance_model=False),
+                              loss=dataclasses.replace(cfg.loss, mutual_distillation=True))
     with pytest.raises(ValueError, match="mutual_distillation"):
         Trainer(open_scene(synth_scene, cfg), cfg)
 

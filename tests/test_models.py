@@ -224,7 +224,7 @@ def test_config_json_round_trip_and_ablations():
     assert Config.from_json("{}") == Config()
     assert set(ABLATIONS) == {
         "full", "no_sky_module", "no_implicit_cubemap", "no_fine_sky_encoder", "no_feature", "no_opaque_static",
-        "no_tv", "no_mutual_distillation", "no_pseudo_masks",
+        "no_tv", "with_mutual_distillation", "no_pseudo_masks",
     }
     for name in ABLATIONS:
         changed = Config().ablation(name).to_dict()

@@ -97,7 +97,7 @@ class LossConfig:
     lambda_tv: float = 0.01
     """lambda4: seamless total variation of T_sky."""
     lambda_md: float = 0.1
-    """lambda5: mutual distillation L1(l_s, l_b)."""
+    """lambda5: mutual distillation L1(l_s, l_b), when ``mutual_distillation`` is on."""
     ssim_window: int = 11
     """Gaussian SSIM window (sigma 1.5), odd."""
     opacity_eps: float = 1e-6
@@ -109,8 +109,13 @@ class LossConfig:
     paper's L_o, sky pixels only."""
     tv: bool = True
     """Off ("w/o TV"): no TV term."""
-    mutual_distillation: bool = True
-    """Off ("w/o mutual distillation"): no L_md term."""
+    mutual_distillation: bool = False
+    """The paper's L_md = lambda5 mean |l_s - l_b|. Off by default (the paper's "w/o mutual
+    distillation"): on the generated scene it collapses the building embedding (its spread
+    across photos falls to 4e-5 at weight 0.1 and 3e-3 at 0.01, and even with the sky side
+    detached: the L1's constant pull outweighs the photometric gradient that reaches l_b), and
+    the held-out views lose 1.9 dB (0.01) to 2.5 dB (0.1); docs/results.md. On: ablation
+    ``with_mutual_distillation``."""
     pseudo_masks: bool = True
     """Off ("w/o pseudo masks"): the photometric terms supervise every pixel (transient ones
     included); sky and building masks still feed the encoders and L_o."""
@@ -133,7 +138,7 @@ ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
     "no_feature": {"model": {"gaussian_features": False}},
     "no_opaque_static": {"loss": {"opaque_static": False}},
     "no_tv": {"loss": {"tv": False}},
-    "no_mutual_distillation": {"loss": {"mutual_distillation": False}},
+    "with_mutual_distillation": {"loss": {"mutual_distillation": True}},
     "no_pseudo_masks": {"loss": {"pseudo_masks": False}},
 }
 
