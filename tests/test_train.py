@@ -46,7 +46,7 @@ def test_training_raises_psnr_above_threshold(synth_scene, trained):
 def test_baseline_disables_sky_appearance_and_masks(synth_scene, tmp_path):
     cfg = baseline_config(preset("fast").replace(iterations=3))
     assert cfg.train.baseline and not cfg.model.sky_module
-    assert not (cfg.loss.pseudo_masks or cfg.loss.mutual_distillation or cfg.loss.tv)
+    assert not (cfg.loss.pseudo_masks or cfg.loss.mutual_distillation or cfg.loss.tv or cfg.loss.opaque_static)
     # a copy of the scene without masks trains as the baseline, and is refused by the method
     bare = tmp_path / "bare"
     shutil.copytree(synth_scene, bare, ignore=shutil.ignore_patterns("masks"))
@@ -64,6 +64,22 @@ def test_baseline_disables_sky_appearance_and_masks(synth_scene, tmp_path):
     # no sky: the image is the premultiplied Gaussian colour over black, alpha the coverage
     assert out["image"].shape == (view["height"], view["width"], 3)
     assert (out["image"] <= out["alpha"] + 1e-5).all()
+
+
+def test_model_learning_rates_decay_over_the_run(synth_scene):
+    """The networks' and T_sky's rates start at lr_model / lr_sky_texels and fall log-linearly to
+    lr_model_decay of themselves at the last step; a step leaves them in the optimizer."""
+    cfg = preset("fast").replace(iterations=10, lr_model_decay=0.01)
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    t = cfg.train
+    assert trainer.model_lrs(0) == pytest.approx([t.lr_model, t.lr_sky_texels])
+    assert trainer.model_lrs(5) == pytest.approx([0.1 * t.lr_model, 0.1 * t.lr_sky_texels])
+    assert trainer.model_lrs(10) == pytest.approx([0.01 * t.lr_model, 0.01 * t.lr_sky_texels])
+    for _ in range(3):
+        trainer.train_step()
+    # the step that ran as step 2 set its rates
+    assert [g["lr"] for g in trainer.model_optimizer.param_groups] == pytest.approx(trainer.model_lrs(2))
+    assert preset("fast").train.lr_model_decay == 0.1
 
 
 def test_gaussian_initialisation():

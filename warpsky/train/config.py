@@ -68,6 +68,12 @@ class TrainConfig:
     """Encoders, sky MLP, fine sky encoder and appearance MLP (one Adam)."""
     lr_sky_texels: float = 1e-2
     """T_sky, the implicit cubemap (a texture: a larger rate, as for the Gaussians' colours)."""
+    lr_model_decay: float = 0.1
+    """The networks' and T_sky's rates fall log-linearly to this fraction of themselves at the
+    last step (1: constant). At a constant rate the appearance networks kept swinging to the end
+    (one photo a step; a 1,600-step run's held-out PSNR went 22.4, 23.3, 22.3, 22.5, 21.8 dB over
+    its last five evaluations); decayed to 0.1, the generated scene's held-out views gained 1.2
+    to 2.2 dB at 800 steps (docs/results.md)."""
 
     # density control (warpsky.strategy.DefaultStrategy, whose defaults these are; lengths in
     # scene extents)

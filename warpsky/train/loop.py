@@ -38,7 +38,7 @@ from .guard import StepGuard, TrainingDiverged
 def baseline_config(cfg: RunConfig) -> RunConfig:
     """``cfg`` as a plain 3DGS run: baseline on, and the loss switches that need masks or a
     model off (so config.json says what ran)."""
-    loss = dataclasses.replace(cfg.loss, pseudo_masks=False, mutual_distillation=False, tv=False)
+    loss = dataclasses.replace(cfg.loss, pseudo_masks=False, mutual_distillation=False, tv=False, opaque_static=False)
     model = dataclasses.replace(cfg.model, sky_module=False)
     return dataclasses.replace(cfg.replace(baseline=True), model=model, loss=loss)
 
@@ -127,6 +127,16 @@ class Trainer:
                "shN": t.lr_shN, "features": t.lr_features}
         return {k: v for k, v in lrs.items() if k in self.params}
 
+    def model_lrs(self, step: int) -> list[float]:
+        """Learning rate of each group of the model's Adam at ``step`` (networks, T_sky, learned
+        background, as present), decayed by ``TrainConfig.lr_model_decay`` over the run."""
+        t = self.cfg.train
+        decay = exponential_lr(1.0, t.lr_model_decay, step, t.iterations)
+        named = [n for n, _ in self.model.named_parameters()]
+        bases = [t.lr_model] + ([t.lr_sky_texels] if "sky.implicit" in named else [])
+        bases += [t.lr_model] if any(n.startswith("background.") for n in named) else []
+        return [b * decay for b in bases]
+
     @property
     def sh_degree(self) -> int:
         """Active SH degree at the current step."""
@@ -207,6 +217,9 @@ class Trainer:
                 self._last_good = copy.deepcopy(self.state_dict())
             for name, lr in self.gaussian_lrs(self.step).items():
                 self.optimizers[name].param_groups[0]["lr"] = lr
+            if self.model_optimizer is not None:
+                for group, lr in zip(self.model_optimizer.param_groups, self.model_lrs(self.step)):
+                    group["lr"] = lr
             for opt in [*self.optimizers.values(), *([self.model_optimizer] if self.model_optimizer else [])]:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
