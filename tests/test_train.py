@@ -43,6 +43,17 @@ def test_training_raises_psnr_above_threshold(synth_scene, trained):
     assert len(rows) == STEPS // trainer.cfg.train.log_every
 
 
+def test_embeddings_vary_across_photos_after_training(trained):
+    """The sky embedding still tells the photos apart after the short run: spread across the
+    training photos (std per dimension, mean) 0.10 measured (2026-12-13), 6e-4 with the paper's
+    L_md on (the collapse that made every photo look alike, docs/results.md); 0.01 between."""
+    _, trainer, _ = trained
+    with torch.no_grad():
+        l_s = torch.stack([trainer.appearance(v["image"], v["sky"], v["static"]).l_s[0]
+                           for v in map(trainer.view, trainer.train_ids)])
+    assert float(l_s.std(0).mean()) > 0.01
+
+
 def test_baseline_disables_sky_appearance_and_masks(synth_scene, tmp_path):
     cfg = baseline_config(preset("fast").replace(iterations=3))
     assert cfg.train.baseline and not cfg.model.sky_module
