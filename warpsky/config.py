@@ -114,7 +114,8 @@ class LossConfig:
     distillation"): on the generated scene it collapses the building embedding (its spread
     across photos falls to 4e-5 at weight 0.1 and 3e-3 at 0.01, and even with the sky side
     detached: the L1's constant pull outweighs the photometric gradient that reaches l_b), and
-    the held-out views lose 1.9 dB (0.01) to 2.5 dB (0.1); docs/results.md. On: ablation
+    the held-out views lose 1.6 dB (0.1) to 1.9 dB (0.01) on the mean of two seeds;
+    docs/results.md. On: ablation
     ``with_mutual_distillation``."""
     pseudo_masks: bool = True
     """Off ("w/o pseudo masks"): the photometric terms supervise every pixel (transient ones

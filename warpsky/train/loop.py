@@ -94,6 +94,8 @@ class Trainer:
         self.params = init_gaussians(points, scene.colors, t.sh_degree, t.init_opacity, features)
         self.optimizers = make_optimizers(self.params, self.gaussian_lrs(0))
         self.model_optimizer = self._make_model_optimizer()
+        #: each group's rate at step 0, which model_lrs decays (read before any step or checkpoint sets them)
+        self.model_base_lrs = [g["lr"] for g in self.model_optimizer.param_groups] if self.model_optimizer else []
         self.strategy = DefaultStrategy(scene_scale=self.extent, **{k: getattr(t, k) for k in STRATEGY_FIELDS})
         self.strategy_state = self.strategy.initialize_state(self.params)
         self.step = 0
@@ -132,10 +134,7 @@ class Trainer:
         background, as present), decayed by ``TrainConfig.lr_model_decay`` over the run."""
         t = self.cfg.train
         decay = exponential_lr(1.0, t.lr_model_decay, step, t.iterations)
-        named = [n for n, _ in self.model.named_parameters()]
-        bases = [t.lr_model] + ([t.lr_sky_texels] if "sky.implicit" in named else [])
-        bases += [t.lr_model] if any(n.startswith("background.") for n in named) else []
-        return [b * decay for b in bases]
+        return [lr * decay for lr in self.model_base_lrs]
 
     @property
     def sh_degree(self) -> int:
