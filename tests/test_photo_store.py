@@ -11,7 +11,8 @@ from warpsky.data.images import load_image_uint8, to_unit_float
 from warpsky.config import preset
 from warpsky.run_folder import open_scene
 from warpsky.train.loop import Trainer
-from warpsky.train.photos import PREFETCH, PhotoStore, draw_view, upcoming_draws
+from warpsky.train.photos import PREFETCH, DrawOrder, PhotoStore
+from warpsky.train.seeding import derived_seed
 
 
 def decoded_on_host(scene, i: int, device, masks: bool) -> dict:
@@ -60,15 +61,22 @@ def test_every_view_equals_the_host_decoded_one(synth_scene, device, masks):
         assert_same_view(store.view(i), decoded_on_host(scene, i, device, masks))
 
 
-def test_upcoming_draws_are_the_next_draws_and_leave_the_generator_alone():
+def test_draws_visit_every_view_once_per_epoch_and_can_be_read_ahead():
     ids = [3, 5, 8, 13, 21]
-    g = torch.Generator().manual_seed(7)
-    ahead = upcoming_draws(g, ids)
-    assert len(ahead) == PREFETCH and upcoming_draws(g, ids) == ahead
-    assert [draw_view(g, ids) for _ in range(PREFETCH)] == ahead
-    # the rule the trainer always used: one randint per step over the training ids
-    old = torch.Generator().manual_seed(7)
-    assert [ids[int(torch.randint(len(ids), (1,), generator=old))] for _ in range(PREFETCH)] == ahead
+    order = DrawOrder(ids, seed=7)
+    ahead = order.peek(12)
+    assert order.drawn == 0 and order.peek(12) == ahead
+    assert order.take(4) + order.take(8) == ahead and order.drawn == 12
+    for start in (0, 5):  # each epoch is a permutation of the ids
+        assert sorted(ahead[start:start + 5]) == ids
+    assert ahead[:5] != ahead[5:10]  # shuffled anew each epoch
+    # the epoch's order comes from the seed and the epoch's number only
+    g = torch.Generator().manual_seed(derived_seed(7, 1))
+    assert ahead[5:10] == [ids[int(k)] for k in torch.randperm(5, generator=g)]
+    assert DrawOrder(ids, seed=7, drawn=6).peek(3) == ahead[6:9]
+    assert DrawOrder(ids, seed=8).peek(5) != ahead[:5]
+    with pytest.raises(ValueError, match="no training views"):
+        DrawOrder([], seed=0)
 
 
 def test_training_steps_receive_the_same_tensors_with_small_caches(synth_scene, device):
@@ -86,7 +94,7 @@ def test_training_steps_receive_the_same_tensors_with_small_caches(synth_scene, 
     reference.view = lambda i: decoded_on_host(scene, i, reference.device, masks=True)
     received, store_view = [], trainer.view
     trainer.view = lambda i: received.append((i, store_view(i))) or received[-1][1]
-    draws = upcoming_draws(torch.Generator().manual_seed(cfg.train.seed), trainer.train_ids, 12)
+    draws = DrawOrder(trainer.train_ids, cfg.train.seed).peek(12)
     for _ in range(12):
         row, expected_row = trainer.train_step(), reference.train_step()
         assert row == expected_row

@@ -8,7 +8,7 @@ from warpsky.run_folder import open_scene
 from warpsky.train.distributed import World
 from warpsky.train.gaussians import ADAM_EPS, batch_adam
 from warpsky.train.loop import Trainer
-from warpsky.train.photos import draw_view
+from warpsky.train.photos import DrawOrder
 
 
 def test_batch_adam_follows_the_square_root_rule():
@@ -30,8 +30,7 @@ def test_a_step_draws_the_batch_and_scales_adam(synth_scene):
     group = trainer.model_optimizer.param_groups[0]
     assert group["lr"] == pytest.approx(2 * cfg.train.lr_model) and group["eps"] == pytest.approx(0.5e-8)
 
-    expected = torch.Generator().manual_seed(cfg.train.seed)
-    drawn = [draw_view(expected, trainer.train_ids) for _ in range(4)]
+    drawn = DrawOrder(trainer.train_ids, cfg.train.seed).peek(4)
     seen = []
     original = trainer.view
     trainer.view = lambda i: seen.append(i) or original(i)
@@ -40,7 +39,7 @@ def test_a_step_draws_the_batch_and_scales_adam(synth_scene):
     trainer.strategy.step_post_backward = lambda *a, **k: infos.extend(a[4]) or post(*a, **k)
     row = trainer.train_step()
     assert seen == drawn  # the four draws, in order
-    assert torch.equal(trainer.view_generator.get_state(), expected.get_state())
+    assert trainer.draws.drawn == 4
     # the strategy got the four cameras: a Gaussian seen by k of them counted k visible steps
     assert [i["n_cameras"] for i in infos] == [4] * 4
     assert torch.equal(trainer.strategy_state["count"], sum((i["radii"] > 0).float() for i in infos))
@@ -55,3 +54,15 @@ def test_bad_batches_are_refused_by_name(synth_scene, tmp_path):
     with pytest.raises(ValueError, match=r"batch_size \(3\) must be a multiple of the number of processes \(2\)"):
         World(rank=1, size=2).share(3)
     assert World(rank=1, size=2).share(4) == slice(2, 4)
+
+
+def test_derived_seeds_differ_in_every_part_within_32_bits():
+    """torch's CPU generator keeps only a seed's low 32 bits: a shifted seed (the old rule of the
+    batch jitter) gave every run seed the same rays; hashed seeds do not."""
+    from warpsky.train.seeding import derived_seed
+
+    seeds = {derived_seed(s, step, slot) for s in (7, 8) for step in (0, 1) for slot in (0, 1)}
+    assert len(seeds) == 8 and all(0 <= s < 2**32 for s in seeds)
+    assert derived_seed(7, 1, 0) == derived_seed(7, 1, 0)
+    draws = {tuple(torch.rand(4, generator=torch.Generator().manual_seed(derived_seed(s, 0, 0))).tolist()) for s in (7, 8)}
+    assert len(draws) == 2

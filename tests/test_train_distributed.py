@@ -73,8 +73,8 @@ def _assert_same_training(state: dict, expected: dict) -> None:
         torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], rtol=1e-4, atol=1e-12, msg=k)
     torch.testing.assert_close(state["strategy"]["grad2d"], expected["strategy"]["grad2d"], rtol=1e-4, atol=1e-7)
     assert torch.equal(state["strategy"]["count"], expected["strategy"]["count"])
-    for k in ("view", "device"):
-        assert torch.equal(state["rng"][k], expected["rng"][k]), k
+    assert state["draws"] == expected["draws"]
+    assert torch.equal(state["rng"]["device"], expected["rng"]["device"])
 
 
 def _rows(run: Path) -> list[dict]:

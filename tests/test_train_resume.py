@@ -45,7 +45,7 @@ def test_ctrl_c_then_resume_equals_uninterrupted_run(synth_scene, tmp_path, monk
         torch.testing.assert_close(b["model"]["networks"][k], v, rtol=1e-5, atol=1e-6, msg=k)
     assert (a["model"]["sh_degree"], a["model"]["near_plane"]) == (b["model"]["sh_degree"], b["model"]["near_plane"])
     torch.testing.assert_close(b["strategy"]["grad2d"], a["strategy"]["grad2d"], rtol=1e-4, atol=1e-7)
-    assert torch.equal(a["rng"]["view"], b["rng"]["view"]) and torch.equal(a["rng"]["device"], b["rng"]["device"])
+    assert a["draws"] == b["draws"] == N + M and torch.equal(a["rng"]["device"], b["rng"]["device"])
     # the metrics log of the resumed run continues where the first part stopped
     rows = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["step"] for r in rows] == list(range(5, N + M + 1, 5))

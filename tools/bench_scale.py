@@ -1,5 +1,5 @@
 """Memory of training against the number of photos: peak host and device memory of a run that
-draws every photo at least once, on a scene of N photos of 320 x 240.
+draws every photo once, on a scene of N photos of 320 x 240.
 
     python tools/bench_scale.py --photos 150 --device cpu --work /tmp/scale
     python tools/bench_scale.py --photos 1500 --device cuda:0 --work /tmp/scale
@@ -12,9 +12,8 @@ present. Repeated poses are fine: this measures memory, not quality.
 
 The run: the ``fast`` preset with the photos at their full 320 x 240 and cheap steps (masks only
 and no sky module, SH degree 0, no densification, SSIM window 1): the trainer stores and moves
-every photo and label map as a method run does, at a fraction of the compute. It runs exactly the
-steps its seeded draws need to reach every photo (coupon collecting: about N ln N; 10,884 at
-1,500 photos with seed 0). Torch runs one thread on the CPU (the tensors are small, and spare
+every photo and label map as a method run does, at a fraction of the compute. It runs one epoch
+of the trainer's draw order (warpsky.train.photos.DrawOrder): N steps, every photo once. Torch runs one thread on the CPU (the tensors are small, and spare
 OpenMP threads only wait on a shared machine).
 
 Last line printed: one JSON object ``{"photos": N, "peak_host_mb": ..., "peak_device_mb": ...,
@@ -119,20 +118,6 @@ def bench_config():
     return dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, ssim_window=1))
 
 
-def steps_to_draw_all(trainer) -> int:
-    """Steps until the trainer's seeded draws have reached every training photo (its generator
-    is left as it is)."""
-    from warpsky.train.photos import upcoming_draws
-
-    ids, seen, steps = trainer.train_ids, set(), 0
-    for i in upcoming_draws(trainer.view_generator, ids, 50 * len(ids) + 100):
-        steps += 1
-        seen.add(i)
-        if len(seen) == len(ids):
-            return steps
-    raise RuntimeError(f"{len(ids)} photos not all drawn in {steps} steps")
-
-
 def tensor_bytes(obj) -> int:
     """Bytes of the tensors in ``obj`` (nested dicts, lists, tuples), each storage once."""
     seen, total, stack = set(), 0, [obj]
@@ -176,7 +161,7 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     scene = Scene.load(replicated_scene(base_scene(args.work), args.photos, args.work))
     trainer = Trainer(scene, bench_config(), device)
-    steps = steps_to_draw_all(trainer)
+    steps = len(trainer.train_ids)  # one epoch: every photo once
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     peak_tensors = 0

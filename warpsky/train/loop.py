@@ -41,7 +41,8 @@ from warpsky.strategy import DefaultStrategy
 from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers
 from .distributed import World
 from .guard import StepGuard, TrainingDiverged
-from .photos import PREFETCH, PhotoStore, draw_view, upcoming_draws
+from .photos import PREFETCH, DrawOrder, PhotoStore
+from .seeding import derived_seed
 
 
 class Trainer:
@@ -89,7 +90,7 @@ class Trainer:
         self.strategy_state = self.strategy.initialize_state(self.model.params)
         self.step = 0
         self.train_seconds = 0.0
-        self.view_generator = torch.Generator().manual_seed(t.seed)
+        self.draws = DrawOrder(self.train_ids, t.seed)
         self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
         self.photos = PhotoStore(scene, self.device, masks=self.needs_masks)
         self.guard = StepGuard()
@@ -156,13 +157,13 @@ class Trainer:
         t = self.cfg.train
         if t.batch_size == 1:
             return self.generator
-        return torch.Generator(self.device).manual_seed(((t.seed + 1) << 32) + self.step * t.batch_size + slot)
+        return torch.Generator(self.device).manual_seed(derived_seed(t.seed, self.step, slot))
 
     def _upcoming(self, rest: list[int]) -> list[int]:
         """The views this process renders next: ``rest`` (this step's still to come), then its
         share of the next steps' draws."""
         b = self.cfg.train.batch_size
-        ahead = upcoming_draws(self.view_generator, self.train_ids, PREFETCH * b)
+        ahead = self.draws.peek(PREFETCH * b)
         return rest + [i for k in range(0, len(ahead), b) for i in ahead[k: k + b][self.share]]
 
     def train_step(self) -> dict[str, float]:
@@ -173,7 +174,7 @@ class Trainer:
         restores the last good in-memory snapshot (row ``rolled_back``: 1; ``self.step`` goes
         back with it); see warpsky.train.guard."""
         model, t = self.model, self.cfg.train
-        batch = [draw_view(self.view_generator, self.train_ids) for _ in range(t.batch_size)]
+        batch = self.draws.take(t.batch_size)
         slots = list(range(t.batch_size))[self.share]
         infos, sums, names = [], None, None
         for n, slot in enumerate(slots):
@@ -226,8 +227,7 @@ class Trainer:
             self.load_state_dict(self._last_good)
             self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
             # draw past the photos that led here, so the replay does not take the same path
-            torch.randint(len(self.train_ids), ((failed_at - self.step + 1) * t.batch_size,),
-                          generator=self.view_generator)
+            self.draws.take((failed_at - self.step + 1) * t.batch_size)
             return {**row, "psnr": float("nan"), "gaussians": self.model.num_gaussians, "rolled_back": 1}
         self.step += 1
         row.update(gaussians=model.num_gaussians, skipped=int(verdict.action != "ok"), **counts)
@@ -245,8 +245,8 @@ class Trainer:
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "model_optimizer": self.model_optimizer.state_dict() if self.model_optimizer else None,
             "strategy": self.strategy_state,
-            "rng": {"view": self.view_generator.get_state(), "device": self.generator.get_state(),
-                    "torch": torch.get_rng_state()},
+            "draws": self.draws.drawn,
+            "rng": {"device": self.generator.get_state(), "torch": torch.get_rng_state()},
             "guard": self.guard.state_dict(),
         }
 
@@ -265,7 +265,9 @@ class Trainer:
                 saved = {**saved, "param_groups": [*saved["param_groups"], groups[-1]]}
             self.model_optimizer.load_state_dict(saved)
         self.strategy_state = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in state["strategy"].items()}
-        self.view_generator.set_state(state["rng"]["view"].cpu())
+        # checkpoints from before the epoch order kept a generator's state instead: they go on
+        # with the epoch order from their number of draws
+        self.draws.drawn = int(state.get("draws", self.step * self.cfg.train.batch_size))
         saved = state["rng"]["device"].cpu()
         if saved.numel() == self.generator.get_state().numel():
             self.generator.set_state(saved)

@@ -12,8 +12,8 @@ The device gets the float32 tensors the step reads, made on the device from thos
 to float32 on the host) and ``sky``, ``static``, ``transient`` [H,W] 0/1. At most
 :data:`DEVICE_VIEWS` views stay on the device.
 
-The trainer's draws come from a seeded generator, so the photos of the next steps are known in
-advance (:func:`upcoming_draws`): :meth:`PhotoStore.prefetch` decodes the next
+The trainer's draws follow a seeded order (:class:`DrawOrder`), so the photos of the next steps
+are known in advance: :meth:`PhotoStore.prefetch` decodes the next
 :data:`PREFETCH` of them in worker threads and, on CUDA, copies the next one to the device with
 non-blocking copies on a side stream, which overlap with the step that is running.
 """
@@ -32,6 +32,8 @@ import torch
 from warpsky.data.images import to_unit_float
 from warpsky.data.scene import Scene
 from warpsky.segment.classes import SKY, STATIC, TRANSIENT, check_label_map
+
+from .seeding import derived_seed
 
 #: host memory the decoded views may take, in MiB: one allocation (pinned on CUDA, where torch
 #: rounds it up to a power of two, so no more than this while this is one).
@@ -52,17 +54,36 @@ except (OSError, TypeError):  # no C library to open by that name (Windows)
 TRIM_EVERY = 16
 
 
-def draw_view(generator: torch.Generator, ids: Sequence[int]) -> int:
-    """The next training view: one of ``ids``, uniformly, from ``generator`` (one draw)."""
-    return ids[int(torch.randint(len(ids), (1,), generator=generator))]
+class DrawOrder:
+    """The training views in the order the steps draw them: epochs of ``ids``, each one shuffled
+    anew by a generator seeded from ``seed`` and the epoch's number (:func:`derived_seed`), the original 3DGS's rule
+    (every photo once per epoch, so ``len(ids)`` draws reach every photo; independent draws need
+    about ``len(ids) * ln(len(ids))``). The count of draws made, :attr:`drawn`, is the whole state:
+    any draw can be read ahead (:meth:`peek`) without changing it."""
 
+    def __init__(self, ids: Sequence[int], seed: int, drawn: int = 0):
+        if not ids:
+            raise ValueError("no training views to draw from")
+        self.ids, self.seed, self.drawn = list(ids), int(seed), int(drawn)
+        self._cached: tuple[int, list[int]] | None = None  # (epoch, its order)
 
-def upcoming_draws(generator: torch.Generator, ids: Sequence[int], count: int = PREFETCH) -> list[int]:
-    """The views the next ``count`` calls of :func:`draw_view` will return, without advancing
-    ``generator`` (the draws are made on a copy of its state)."""
-    ahead = torch.Generator().manual_seed(0)
-    ahead.set_state(generator.get_state())
-    return [draw_view(ahead, ids) for _ in range(count)]
+    def epoch(self, number: int) -> list[int]:
+        """The order of the views in epoch ``number`` (0 first)."""
+        if self._cached is None or self._cached[0] != number:
+            g = torch.Generator().manual_seed(derived_seed(self.seed, number))
+            self._cached = number, [self.ids[int(k)] for k in torch.randperm(len(self.ids), generator=g)]
+        return self._cached[1]
+
+    def peek(self, count: int) -> list[int]:
+        """The next ``count`` draws, leaving :attr:`drawn` as it is."""
+        n = len(self.ids)
+        return [self.epoch(d // n)[d % n] for d in range(self.drawn, self.drawn + count)]
+
+    def take(self, count: int) -> list[int]:
+        """The next ``count`` draws (:attr:`drawn` moves past them)."""
+        views = self.peek(count)
+        self.drawn += count
+        return views
 
 
 class PhotoStore:
