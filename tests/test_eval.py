@@ -59,7 +59,7 @@ def test_half_protocol_scores_the_right_half(tiny_run):
         w = v["width"]
         left = {**v, **{k: v[k][:, : w // 2] for k in ("image", "sky", "static")}}
         with torch.no_grad():
-            pred = run.model.render(v, run.model.view_appearance(left))["image"].clamp(0, 1)
+            pred = run.model.render(v, run.model.view_appearance(left, colour_match=True))["image"].clamp(0, 1)
         truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (w, v["height"]))
         expected.append((psnr(pred[:, w // 2:], truth[:, w // 2:]), ssim(pred[:, w // 2:], truth[:, w // 2:])))
     assert [(r["psnr"], r["ssim"]) for r in half["rows"]] == [pytest.approx(e, rel=1e-6) for e in expected]
@@ -143,7 +143,7 @@ def test_eval_splits_each_view_by_region(tiny_run):
     for row, i in zip(report["rows"], run.scene.indices("test")):
         v = run.view(i)
         with torch.no_grad():
-            pred = run.model.render(v, run.model.view_appearance(v))["image"].clamp(0, 1)
+            pred = run.model.render(v, run.model.view_appearance(v, colour_match=True))["image"].clamp(0, 1)
         truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (v["width"], v["height"]))
         assert row["regions"] == error_split(pred, truth, {k: v[k] for k in ("sky", "static", "transient")})
         assert row["regions"]["all"] == pytest.approx(row["psnr"], abs=1e-4)

@@ -1,6 +1,7 @@
 """SplatModel: activations, render = bake + render, saving and loading on its own, opening run
 folders (also of run format 1, from before the model object) without building a trainer."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -137,3 +138,40 @@ def test_bad_model_files_name_the_file(run, tmp_path):
         SplatModel.load(tmp_path / "m.pt")
     with pytest.raises(RunFolderError, match="config.json is missing"):
         open_model(tmp_path)
+
+
+def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels(run):
+    from warpsky.models import colour_fit
+    from warpsky.novel.sources import mix
+
+    m = run.model
+    v = first_test_view(run)
+    with torch.no_grad():
+        plain, matched = m.view_appearance(v), m.view_appearance(v, colour_match=True)
+        assert plain.colour_gain is None and matched.colour_gain.shape == matched.colour_offset.shape == (1, 3)
+        out = m.render(v, plain)
+        before, rgb, alpha = out["image"], out["rgb"], out["alpha"]
+        gain, offset = colour_fit(v["image"][None], rgb[None], alpha[None], (before - rgb)[None], v["static"][None])
+        assert torch.equal(matched.colour_gain, gain) and torch.equal(matched.colour_offset, offset)
+        after = m.render(v, matched)["image"]
+        # the Gaussians' colour moved by the fit: rgb -> gain rgb + offset alpha, the sky unchanged
+        torch.testing.assert_close(after, before + (gain[0] - 1) * rgb + offset[0] * alpha, rtol=1e-4, atol=1e-5)
+        static = v["static"].bool()
+        err = lambda x: float((x[static] - v["image"][static]).pow(2).mean())  # noqa: E731
+        assert err(after) < err(before)
+        # the half protocol: fitted on the left columns only
+        left = {**v, **{k: v[k][:, : v["width"] // 2] for k in ("image", "sky", "static")}}
+        half = m.view_appearance(left, colour_match=True)
+        out = {k: t[None, :, : v["width"] // 2] for k, t in m.render(v, m.view_appearance(left)).items() if k != "meta"}
+        expected = colour_fit(left["image"][None], out["rgb"], out["alpha"], out["image"] - out["rgb"], left["static"][None])
+        torch.testing.assert_close(half.colour_gain, expected[0])
+        # an interpolation mixes the fits; the switch turns the match off
+        mid = mix(m, plain, matched, 0.5)
+        assert mid.colour_gain is None
+        mid = mix(m, matched, half, 0.25)
+        torch.testing.assert_close(mid.colour_gain, 0.75 * matched.colour_gain + 0.25 * half.colour_gain)
+    off = SplatModel(m.params, SkyAwareModel(dataclasses.replace(m.model_config, building_colour_match=False)),
+                     m.sh_degree, m.near_plane)
+    off.networks.load_state_dict(m.networks.state_dict())
+    with torch.no_grad():
+        assert off.view_appearance(v, colour_match=True).colour_gain is None

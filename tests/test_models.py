@@ -281,3 +281,51 @@ def test_sky_colour_match_gives_the_photos_sky_mean_along_its_rays():
     assert off.sky_gain is None and torch.equal(off.sky_cubemap, plain.sky_cubemap)
     with pytest.raises(ValueError, match="sky_rays must be"):
         m(photo, sky, static, sky_rays=rays[:, :5])
+
+
+def test_affine_colors_move_every_rendered_colour_by_gain_and_offset():
+    from warpsky.models.appearance import affine_colors
+
+    g = torch.Generator().manual_seed(3)
+    sh = 0.2 * torch.randn(10, 9, 3, generator=g)
+    gain, offset = torch.tensor([0.8, 1.0, 1.3]), torch.tensor([0.1, -0.05, 0.0])
+    out = affine_colors(sh, gain, offset)
+    assert out.shape == sh.shape
+    # the colour along any direction d: SH_C0 dc + (higher bands . Y(d)) + 0.5, linear in the SH
+    higher = torch.randn(8, generator=g)
+    colour = lambda s: SH_C0 * s[:, 0] + (s[:, 1:] * higher[None, :, None]).sum(1) + 0.5  # noqa: E731
+    torch.testing.assert_close(colour(out), gain * colour(sh) + offset)
+    torch.testing.assert_close(affine_colors(sh[:, 0], gain, offset), gain * sh[:, 0] + offset)  # colours [N, 3]
+
+
+def test_colour_fit_recovers_the_colour_map_on_the_static_pixels_only():
+    from warpsky.models import FIT_GAIN_RANGE, FIT_RIDGE, colour_fit
+
+    h, w = 64, 64
+    g = torch.Generator().manual_seed(4)
+    alpha = 0.3 + 0.7 * torch.rand(1, h, w, 1, generator=g)  # partly see-through Gaussians
+    rgb = alpha * torch.rand(1, h, w, 3, generator=g)  # premultiplied
+    behind = (1 - alpha) * torch.rand(1, h, w, 3, generator=g)
+    gain, offset = torch.tensor([[0.8, 1.0, 1.5]]), torch.tensor([[0.1, 0.0, -0.2]])
+    photo = gain * rgb + offset * alpha + behind  # every Gaussian colour c -> gain c + offset
+    static = torch.zeros(1, h, w)
+    static[:, :, :32] = 1  # 2,048 static pixels
+    photo[:, :, 32:] = torch.rand(1, h, 32, 3, generator=g)  # the others do not count
+    fit = colour_fit(photo, rgb, alpha, behind, static)
+    # the ridge's pull is small against 2,048 pixels; by hand, the normal equations of each channel
+    keep = static[0].bool()
+    r, a, y = rgb[0][keep], alpha[0][keep].expand(-1, 3), (photo - behind)[0][keep]
+    for c in range(3):
+        A = torch.tensor([[(r[:, c] ** 2).sum() + FIT_RIDGE, (r[:, c] * a[:, c]).sum()],
+                          [(r[:, c] * a[:, c]).sum(), (a[:, c] ** 2).sum() + FIT_RIDGE]], dtype=torch.float64)
+        rhs = torch.tensor([(r[:, c] * y[:, c]).sum() + FIT_RIDGE, (a[:, c] * y[:, c]).sum()], dtype=torch.float64)
+        expected = torch.linalg.solve(A, rhs)
+        torch.testing.assert_close(torch.stack([fit[0][0, c], fit[1][0, c]]).double(), expected, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(fit[0], gain, rtol=0, atol=0.02)
+    torch.testing.assert_close(fit[1], offset, rtol=0, atol=0.02)
+    # no static pixels: the identity; a flat render: the gain stays within its range
+    none = colour_fit(photo, rgb, alpha, behind, torch.zeros(1, h, w))
+    torch.testing.assert_close(none[0], torch.ones(1, 3))
+    torch.testing.assert_close(none[1], torch.zeros(1, 3))
+    steep = colour_fit(photo * 10, rgb * 0 + 0.5 * alpha, alpha, behind, static)[0]
+    assert (steep <= FIT_GAIN_RANGE[1]).all() and (steep >= FIT_GAIN_RANGE[0]).all()

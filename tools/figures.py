@@ -28,7 +28,7 @@ def renders(run_dir: str, ids: list[int] | None = None, device: str = "cpu") -> 
     out = []
     for i in ids:
         v = run.view(i)
-        out.append(run.model.render(v, run.model.view_appearance(v))["image"].clamp(0, 1).cpu())
+        out.append(run.model.render(v, run.model.view_appearance(v, colour_match=True))["image"].clamp(0, 1).cpu())
     return ids, out, run
 
 

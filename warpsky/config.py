@@ -85,6 +85,12 @@ class ModelConfig:
     photo's sky pixels, its mean colour is the photo's (warpsky.models.sky_gain). Held-out skies
     were right in structure and wrong in colour: a per-channel fit on the sky pixels took their
     PSNR from about 20 to about 30 dB (docs/results.md). Off: the encoders alone set the colour."""
+    building_colour_match: bool = True
+    """At inference, under the appearance of a photo whose camera is known, the Gaussians' colour
+    gets the per-channel gain and offset that fit a render of that camera to the photo on the
+    static pixels it shows (warpsky.models.colour_fit; the half protocol: the left half). The
+    encoders, trained on a few dozen photos, got a held-out photo's exposure and white balance
+    wrong by up to 40 % (docs/results.md). Training is unchanged. Off: the encoders alone."""
     gaussian_features: bool = True
     """Off ("w/o feature F"): the appearance MLP reads no per-Gaussian feature."""
     appearance_model: bool = True
@@ -445,6 +451,7 @@ ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
     "no_implicit_cubemap": {"model": {"implicit_cubemap": False}},
     "no_fine_sky_encoder": {"model": {"fine_sky_encoder": False}},
     "no_sky_colour_match": {"model": {"sky_colour_match": False}},
+    "no_building_colour_match": {"model": {"building_colour_match": False}},
     "no_feature": {"model": {"gaussian_features": False}},
     "no_opaque_static": {"loss": {"opaque_static": False}},
     "no_tv": {"loss": {"tv": False}},

@@ -39,7 +39,7 @@ from torch import nn
 from warpsky.atomic import atomic_target
 from warpsky.config import ModelConfig, RunConfig, dataclass_from_json
 from warpsky.data.scene import Scene
-from warpsky.models import Appearance, SkyAwareModel, compose_sky, pixel_ray_directions
+from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.render import rasterize
 from warpsky.run_folder import RunDir, load_checkpoint, open_scene
@@ -101,7 +101,8 @@ class Baked:
                absgrad: bool = False) -> dict:
         """Render ``camera`` (module doc): ``image`` [H,W,3] composed over the sky cubemap or the
         background colour (``sky=False`` or neither: the premultiplied Gaussian colour over
-        black), ``alpha`` [H,W,1] accumulated opacity, ``meta`` of :func:`warpsky.rasterize`.
+        black), ``rgb`` [H,W,3] the premultiplied Gaussian colour alone, ``alpha`` [H,W,1]
+        accumulated opacity, ``meta`` of :func:`warpsky.rasterize`.
 
         ``jitter`` draws each pixel's sky ray through a uniform point of the pixel (from
         ``generator``, training); ``absgrad`` as in rasterize. No input value checks (no host
@@ -119,7 +120,7 @@ class Baked:
             rays = pixel_ray_directions(camera["viewmat"], camera["K"], w, h, jitter=jitter, generator=generator)
             behind = cubemap_lookup(rays.reshape(-1, 3).float(), self.sky.contiguous(), validate=False)
             image = compose_sky(rgb, alpha, behind.reshape(rgb.shape))
-        return {"image": image, "alpha": alpha, "meta": meta}
+        return {"image": image, "rgb": rgb, "alpha": alpha, "meta": meta}
 
     def detach(self) -> Baked:
         """The same Gaussians and sky, cut from the autograd graph (contiguous SH)."""
@@ -184,15 +185,26 @@ class SplatModel:
         return self.networks(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static),
                              sky_rays=rays[None] if rays is not None else None)
 
-    def view_appearance(self, view: dict) -> Appearance | None:
+    def view_appearance(self, view: dict, colour_match: bool = False) -> Appearance | None:
         """Appearance of a view's own photo and masks (:func:`device_view`; None: plain 3DGS),
         through its camera's pixel rays. The photo and masks may be the left columns of the view
-        (the NeRF-W half protocol): the rays are cut to the photo's width."""
+        (the NeRF-W half protocol): the rays are cut to the photo's width. ``colour_match``
+        (inference: evaluation, renders under the photo's appearance) adds the building colour
+        match where the configuration has it: one more render of the view's camera, fitted to
+        the photo on the static pixels of those columns (warpsky.models.colour_fit)."""
         if self.networks is None:
             return None
         width = view["image"].shape[1]
         rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"])[:, :width]
-        return self.appearance(view["image"], view["sky"], view["static"], rays)
+        app = self.appearance(view["image"], view["sky"], view["static"], rays)
+        if not (colour_match and self.models_appearance and self.networks.config.building_colour_match):
+            return app
+        with torch.no_grad():
+            out = self.render(view, app)
+            rgb, alpha = out["rgb"][None, :, :width], out["alpha"][None, :, :width]
+            behind = out["image"][None, :, :width] - rgb
+            gain, offset = colour_fit(view["image"][None], rgb, alpha, behind, view["static"][None])
+        return dataclasses.replace(app, colour_gain=gain, colour_offset=offset)
 
     def activated(self) -> dict[str, torch.Tensor]:
         """The rasteriser's inputs before any appearance: ``sh`` [N,K,3] of the active degree,
@@ -218,7 +230,7 @@ class SplatModel:
     def render(self, camera: dict, appearance: Appearance | None, *, jitter: bool = False,
                generator: torch.Generator | None = None, absgrad: bool = False) -> dict:
         """Render ``camera`` under ``appearance`` (None exactly for plain 3DGS), differentiably:
-        ``image`` [H,W,3], ``alpha`` [H,W,1], ``meta`` (:meth:`Baked.render`, which also explains
+        ``image`` [H,W,3], ``rgb`` [H,W,3], ``alpha`` [H,W,1], ``meta`` (:meth:`Baked.render`, which also explains
         ``jitter``, ``generator`` and ``absgrad``)."""
         return self._baked(appearance).render(camera, jitter=jitter, generator=generator, absgrad=absgrad)
 

@@ -21,6 +21,12 @@ Sky colour matching (``ModelConfig.sky_colour_match``): given the ray directions
 pixels (``model(photo, ..., sky_rays=rays)``, the photo's camera known), the neural sky is scaled
 per channel by :func:`sky_gain` so that its mean along the photo's sky pixels is the photo's; the
 gain is kept in ``Appearance.sky_gain`` (interpolations mix it with the embeddings).
+
+Building colour matching (``ModelConfig.building_colour_match``, at inference): a render of the
+photo's own camera under its appearance gives, by :func:`colour_fit`, a per-channel gain and
+offset of the Gaussians' colour that fit the render to the photo on its static pixels
+(``Appearance.colour_gain``, ``colour_offset``); :meth:`SkyAwareModel.bake_colors` bakes them into
+the SH (:func:`~warpsky.models.appearance.affine_colors`).
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ from torch import nn
 from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
 
-from .appearance import AppearanceMLP, bake_residual, dc_colors, init_gaussian_features, positional_encoding
+from .appearance import (AppearanceMLP, affine_colors, bake_residual, dc_colors, init_gaussian_features,
+                         positional_encoding)
 from .compose import LearnedBackground, compose_sky, pixel_ray_directions
 from .encoders import FineSkyEncoder, PhotoEncoder
 from .encoding import encoding_dim
@@ -51,6 +58,7 @@ __all__ = [
     "init_gaussian_features",
     "pixel_ray_directions",
     "positional_encoding",
+    "colour_fit",
     "sky_gain",
 ]
 
@@ -58,6 +66,11 @@ __all__ = [
 GAIN_HALF_PIXELS = 64.0
 #: ...and the range it is clamped to.
 GAIN_RANGE = (0.125, 8.0)
+#: weight of the building colour fit's pull towards gain 1 and offset 0 (about that of 4
+#: static pixels of mid grey), and the ranges of its gain and offset.
+FIT_RIDGE = 1.0
+FIT_GAIN_RANGE = (0.25, 4.0)
+FIT_OFFSET_RANGE = (-0.5, 0.5)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -71,6 +84,30 @@ def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tenso
         ratio = (photo * w).sum(dim=(1, 2)) / (predicted.float() * w).sum(dim=(1, 2)).clamp_min(1e-6)
         trust = n / (n + GAIN_HALF_PIXELS)
         return (1.0 + trust * (ratio - 1.0)).clamp(*GAIN_RANGE)
+
+
+@torch.no_grad()
+def colour_fit(photo: torch.Tensor, rgb: torch.Tensor, alpha: torch.Tensor, behind: torch.Tensor,
+               static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel (gain [B, 3], offset [B, 3]) of the Gaussians' colour that fit a render to
+    ``photo`` [B, H, W, 3] on the pixels of ``static_mask`` [B, H, W]: with the render's
+    premultiplied Gaussian colour ``rgb`` [B, H, W, 3], accumulated opacity ``alpha``
+    [B, H, W, 1] and what shows through, ``behind`` = (1 - alpha) sky [B, H, W, 3], the least
+    squares of photo = gain rgb + offset alpha + behind (what moving every Gaussian's colour c to
+    gain c + offset renders), with a ridge pull of FIT_RIDGE towards (1, 0), so that few static
+    pixels change little (none: the identity). The gain is clamped to FIT_GAIN_RANGE, the offset
+    to FIT_OFFSET_RANGE. No gradient flows through it."""
+    w = static_mask.to(torch.float32)[..., None]  # [B, H, W, 1]
+    r = rgb.float()
+    a = alpha.float().expand_as(r)
+    y = photo.float() - behind.float()
+    s = lambda u, v: (u * v * w).sum(dim=(1, 2))  # noqa: E731  [B, 3] weighted sums
+    srr, sra, saa = s(r, r) + FIT_RIDGE, s(r, a), s(a, a) + FIT_RIDGE
+    sry, say = s(r, y) + FIT_RIDGE, s(a, y)  # the ridge's pull: gain 1, offset 0
+    det = (srr * saa - sra * sra).clamp_min(1e-12)
+    gain = ((saa * sry - sra * say) / det).clamp(*FIT_GAIN_RANGE)
+    offset = ((say - sra * gain) / saa).clamp(*FIT_OFFSET_RANGE)
+    return gain, offset
 
 
 @dataclass
@@ -91,6 +128,10 @@ class Appearance:
     background: torch.Tensor | None = None
     sky_gain: torch.Tensor | None = None
     """[B, 3] the sky colour match's gain already applied to ``sky_cubemap`` (None: none)."""
+    colour_gain: torch.Tensor | None = None
+    """[B, 3] gain of the Gaussians' colour from the building colour match (None: none)..."""
+    colour_offset: torch.Tensor | None = None
+    """...and its offset [B, 3] (:func:`colour_fit`; both or neither)."""
 
 
 class SkyAwareModel(nn.Module):
@@ -193,12 +234,16 @@ class SkyAwareModel(nn.Module):
 
     def bake_colors(self, sh: torch.Tensor, features: torch.Tensor | None, appearance: Appearance, index: int = 0) -> torch.Tensor:
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
-        colour residual baked into the DC term: same shape, ready for the rasteriser. Without
-        the appearance MLP (appearance_model off) ``sh`` itself."""
+        colour residual baked into the DC term, then the building colour match's gain and offset
+        when the appearance has them: same shape, ready for the rasteriser. Without the
+        appearance MLP (appearance_model off) ``sh`` itself."""
         if self.appearance_mlp is None:
             return sh
         code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
-        return bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
+        baked = bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
+        if appearance.colour_gain is None:
+            return baked
+        return affine_colors(baked, appearance.colour_gain[index], appearance.colour_offset[index])
 
     def sky_colors(self, directions: torch.Tensor, appearance: Appearance, index: int = 0) -> torch.Tensor:
         """Sky colour [..., 3] along world directions [..., 3] for image ``index`` (seamless

@@ -42,6 +42,17 @@ def bake_residual(sh_or_colors: torch.Tensor, residual: torch.Tensor) -> torch.T
     return torch.cat([dc, sh_or_colors[:, 1:]], dim=1)
 
 
+def affine_colors(sh_or_colors: torch.Tensor, gain: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """SH [N, K, 3] (or colours [N, 3]) whose rendered colour c becomes gain * c + offset (gain,
+    offset [3]; before the rasteriser's clamp at 0): for SH every coefficient times the gain and
+    (0.5 (gain - 1) + offset) / SH_C0 added to the DC term, since c = SH_C0 dc + 0.5 + (the higher
+    bands). Not in place."""
+    if sh_or_colors.ndim == 2:
+        return gain * sh_or_colors + offset
+    shift = (0.5 * (gain - 1.0) + offset).expand(sh_or_colors.shape[0], 3)
+    return bake_residual(sh_or_colors * gain, shift)
+
+
 class AppearanceMLP(nn.Module):
     """(DC colour [N, 3], F [N, feature_dim] or None, image code [image_dim]) -> residual [N, 3].
 

@@ -9,11 +9,13 @@ scene's prepare.json records (:func:`scene_backend`). It is then loaded like a t
 (the run's downscale / max_side). A run without appearance modelling (masks only) reads no
 photo: every photo gives the run's one appearance (:func:`fixed_appearance`). A photo of the
 scene has a camera, so its neural sky is matched to its sky's colour
-(ModelConfig.sky_colour_match); any other photo has none, and its sky is the encoders' alone.
+(ModelConfig.sky_colour_match) and the Gaussians' colour to its static pixels
+(ModelConfig.building_colour_match); any other photo has none: the encoders' colours alone.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import filecmp
 import json
 import os
@@ -106,7 +108,7 @@ def photo_appearance(run: TrainedRun, photo: str | os.PathLike, mask: str | os.P
         return fixed_appearance(model)
     i = scene_index(run.scene, photo)
     if i is not None:
-        return model.view_appearance(run.view(i))
+        return model.view_appearance(run.view(i), colour_match=True)
     if model.networks is None:
         return None
     src = _scene_size_for(run.scene, photo, resize)
@@ -148,9 +150,12 @@ def interpolate(model: SplatModel, a: Appearance, b: Appearance, steps: int) -> 
 @torch.no_grad()
 def mix(model: SplatModel, a: Appearance, b: Appearance, t: float) -> Appearance:
     """The appearance of l_s, l_b = (1 - t) a + t b, its sky the neural sky of that l_s, scaled by
-    the mix of the two sky colour gains when both photos had one (warpsky.models.sky_gain)."""
-    gain = (1 - t) * a.sky_gain + t * b.sky_gain if a.sky_gain is not None and b.sky_gain is not None else None
-    return model.networks.appearance_from((1 - t) * a.l_s + t * b.l_s, (1 - t) * a.l_b + t * b.l_b, sky_gain=gain)
+    the mix of the two sky colour gains when both photos had one (warpsky.models.sky_gain), and
+    the mix of the two building colour fits when both had one (warpsky.models.colour_fit)."""
+    both = lambda x, y: (1 - t) * x + t * y if x is not None and y is not None else None  # noqa: E731
+    app = model.networks.appearance_from(both(a.l_s, b.l_s), both(a.l_b, b.l_b), sky_gain=both(a.sky_gain, b.sky_gain))
+    gain, offset = both(a.colour_gain, b.colour_gain), both(a.colour_offset, b.colour_offset)
+    return dataclasses.replace(app, colour_gain=gain, colour_offset=offset if gain is not None else None)
 
 
 def load_sky(path: str | os.PathLike, size: int, layout: str | None = None) -> torch.Tensor:

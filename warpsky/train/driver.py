@@ -38,7 +38,7 @@ def write_previews(trainer: Trainer, folder: Path) -> list[Path]:
     Returns the paths written."""
     ids = trainer.scene.indices("test") or trainer.train_ids
     v = trainer.view(ids[0])
-    app = trainer.model.view_appearance(v)
+    app = trainer.model.view_appearance(v, colour_match=True)
     image = trainer.model.render(v, app)["image"].clamp(0, 1)
     paths = [folder / f"step_{trainer.step:06d}.png"]
     save_png(paths[0], torch.cat([image, v["image"]], dim=1))
