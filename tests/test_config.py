@@ -91,6 +91,7 @@ def test_each_ablation_changes_exactly_its_switch():
         "no_implicit_cubemap": {("model", "implicit_cubemap"): False},
         "no_fine_sky_encoder": {("model", "fine_sky_encoder"): False},
         "no_sky_colour_match": {("model", "sky_colour_match"): False},
+        "no_building_colour_match": {("model", "building_colour_match"): False},
         "no_feature": {("model", "gaussian_features"): False},
         "no_opaque_static": {("loss", "opaque_static"): False},
         "no_tv": {("loss", "tv"): False},

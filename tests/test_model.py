@@ -142,6 +142,7 @@ def test_bad_model_files_name_the_file(run, tmp_path):
 
 def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels(run):
     from warpsky.models import colour_fit
+    from warpsky.models.appearance import affine_colors
     from warpsky.novel.sources import mix
 
     m = run.model
@@ -154,8 +155,9 @@ def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels
         gain, offset = colour_fit(v["image"][None], rgb[None], alpha[None], (before - rgb)[None], v["static"][None])
         assert torch.equal(matched.colour_gain, gain) and torch.equal(matched.colour_offset, offset)
         after = m.render(v, matched)["image"]
-        # the Gaussians' colour moved by the fit: rgb -> gain rgb + offset alpha, the sky unchanged
-        torch.testing.assert_close(after, before + (gain[0] - 1) * rgb + offset[0] * alpha, rtol=1e-4, atol=1e-5)
+        # every Gaussian's colour c moved to gain c + offset (test_models: affine_colors), the sky unchanged
+        torch.testing.assert_close(m.bake(matched).sh, affine_colors(m.bake(plain).sh, gain[0], offset[0]))
+        assert torch.equal(m.bake(matched).sky, m.bake(plain).sky)
         static = v["static"].bool()
         err = lambda x: float((x[static] - v["image"][static]).pow(2).mean())  # noqa: E731
         assert err(after) < err(before)
