@@ -111,6 +111,16 @@ def test_training_steps_receive_the_same_tensors_with_small_caches(synth_scene, 
     assert trainer.photos.device_nbytes() == sum(v.width * v.height * 24 + 100 for v in scene.views[:2])
 
 
+def test_the_host_cache_holds_every_view_or_only_what_the_prefetch_needs(synth_scene):
+    scene = open_scene(synth_scene, preset("fast"))
+    per_view_mb = max(v.width * v.height * 4 for v in scene.views) / 2**20
+    assert PhotoStore(scene, "cpu", masks=True, host_cache_mb=len(scene) * per_view_mb).host_capacity == len(scene)
+    # one view short of the scene: a partial cache would rarely hit under epoch draws
+    part = PhotoStore(scene, "cpu", masks=True, host_cache_mb=(len(scene) - 1) * per_view_mb, workers=1)
+    assert len(scene) > PREFETCH + 1 + 2 and part.host_capacity == PREFETCH + 1 + 2
+    assert part._slab.numel() == part.host_capacity * part.slot_bytes
+
+
 def test_a_missing_photo_is_named(synth_scene, tmp_path):
     import shutil
 

@@ -4,8 +4,11 @@ Keeping every photo a run has drawn on the device as float32, with float32 masks
 a pixel: about 25 GB for 1,500 photos of 1000 x 700. :class:`PhotoStore` keeps each view on the
 host as 4 bytes a pixel instead: the photo's uint8 RGB [H,W,3] and its label map's uint8 codes
 [H,W] (0 transient, 1 static, 2 sky; left out when the run uses no masks), in a slot of one
-allocation, pinned where the device is CUDA. At most :data:`HOST_CACHE_MB` of them stay there
-(least recently used go first; a photo that left is decoded from its file again).
+allocation, pinned where the device is CUDA. When every view fits in :data:`HOST_CACHE_MB`, every
+view stays there once decoded; else only the few the prefetch needs do (least recently used go
+first; a photo that left is decoded from its file again): the draws come in epochs, so a photo
+comes back only after every other photo of the scene, and a cache of part of the scene would
+almost never still hold it (with C of N views cached, about C^2 / 2N hits an epoch).
 
 The device gets the float32 tensors the step reads, made on the device from those bytes:
 ``image`` [H,W,3] in [0,1] (:func:`~warpsky.data.images.to_unit_float`: the same bits as decoding
@@ -92,9 +95,10 @@ class PhotoStore:
     ``masks``: keep the label maps and give ``sky``, ``static``, ``transient`` (the sky-aware
     method; the plain baseline reads none). ``host_cache_mb``, ``device_views``, ``workers``: the
     bounds above. The host cache is one allocation of ``host_capacity`` slots of the largest
-    view's size (never more slots than views, never fewer than the prefetched views and the
-    decodes in flight need): buffers that come and go one at a time fragment the C heap (glibc
-    kept about 600 MB on top of a 128 MiB cache after 7,800 decodes of 320 x 240 views).
+    view's size: one per view when all of them fit in ``host_cache_mb``, else the least the
+    prefetched views, the decodes in flight and the view in use need (module doc). One
+    allocation, because buffers that come and go one at a time fragment the C heap (glibc kept
+    about 600 MB on top of a 128 MiB cache after 7,800 decodes of 320 x 240 views).
     """
 
     def __init__(self, scene: Scene, device: str | torch.device, masks: bool, host_cache_mb: float = HOST_CACHE_MB,
@@ -104,8 +108,9 @@ class PhotoStore:
         self.scene, self.device, self.masks = scene, torch.device(device), masks
         self.cuda = self.device.type == "cuda"
         self.slot_bytes = max((v.width * v.height * (4 if masks else 3) for v in scene.views), default=1)
-        slots = max(PREFETCH + workers + 2, int(host_cache_mb * 2**20) // self.slot_bytes)
-        self.host_capacity = min(slots, max(len(scene.views), 1))
+        views, least = max(len(scene.views), 1), PREFETCH + workers + 2
+        fits = views * self.slot_bytes <= host_cache_mb * 2**20
+        self.host_capacity = views if fits else min(least, views)
         self.device_capacity = device_views
         self._slab = torch.empty(self.host_capacity, self.slot_bytes, dtype=torch.uint8, pin_memory=self.cuda)
         self._free = list(range(self.host_capacity))[::-1]  # slots holding no view
