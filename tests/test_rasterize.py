@@ -55,8 +55,11 @@ def test_meta_outputs(device):
 
 
 def test_sh_pair_equals_one_tensor(device):
-    """rasterize with colors = (sh0, shN) renders what the one [N,16,3] tensor renders and gives
-    the same gradients, split, bit for bit (the kernels read the same coefficients)."""
+    """rasterize with colors = (sh0, shN) renders what the one [N,16,3] tensor renders, bit for
+    bit (the kernels read the same coefficients), and gives the same gradients, split: bit for
+    bit on the CPU; on CUDA the blend backward adds each block's sums atomically in no fixed
+    order, so gradients of two identical calls differ in the last bits there (up to 6e-7
+    relative, measured on an H100, 2026-12-15) and are compared to float32 rounding."""
     import warpsky
 
     scene = random_scene(n=40, sh_degree=3, seed=5, device=device)
@@ -71,8 +74,11 @@ def test_sh_pair_equals_one_tensor(device):
                                           scene.viewmat, scene.K, scene.width, scene.height, sh_degree=3)
         grads = torch.autograd.grad((rgb * cot).sum() + alpha.sum(), [means, quats, scales, *coeffs])
         results.append((rgb, alpha, *grads[:3], torch.cat(grads[3:], 1)))
-    for one, split in zip(*results):
-        torch.testing.assert_close(split, one, rtol=0, atol=0)
+    exact = torch.device(device).type == "cpu"
+    for k, (one, split) in enumerate(zip(*results)):
+        forward = k < 2  # rgb, alpha
+        tol = 0 if forward or exact else 1e-5
+        torch.testing.assert_close(split, one, rtol=tol, atol=tol * 0.1)
 
 
 @pytest.fixture
