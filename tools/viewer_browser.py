@@ -194,9 +194,8 @@ def frame_seconds(run_dir: str, width: int, height: int, device: str, repeats: i
     """Seconds per frame of the viewer's model work alone (RunScene.render of the first photo's
     baked appearance from the home camera at ``width`` x ``height``), after one warm-up frame."""
     import numpy as np
-    from viser.transforms import SO3
 
-    from warpsky.viewer import RunScene, camera_matrices
+    from warpsky.viewer import RunScene, rotation_camera_matrices
 
     scene = RunScene(run_dir, device)
     home = scene.home()
@@ -206,7 +205,7 @@ def frame_seconds(run_dir: str, width: int, height: int, device: str, repeats: i
     x = np.cross(-home["up"], z)
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z], axis=1)  # camera-to-world, OpenCV axes, as viser's camera
-    viewmat, K = camera_matrices(SO3.from_matrix(R).wxyz, home["position"], home["fov"], width, height)
+    viewmat, K = rotation_camera_matrices(R, home["position"], home["fov"], width, height)
     times = []
     for _ in range(repeats + 1):
         t0 = time.perf_counter()

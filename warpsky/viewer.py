@@ -132,6 +132,12 @@ def camera_matrices(wxyz, position, fov: float, width: int, height: int) -> tupl
     R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return rotation_camera_matrices(R, position, fov, width, height)
+
+
+def rotation_camera_matrices(R, position, fov: float, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`camera_matrices` with the camera-to-world rotation as a matrix ``R`` [3,3]."""
+    R = np.asarray(R, dtype=np.float64)
     viewmat = np.eye(4)
     viewmat[:3, :3] = R.T
     viewmat[:3, 3] = -R.T @ np.asarray(position, dtype=np.float64)
