@@ -159,3 +159,21 @@ def test_training_logs_the_train_test_gap(synth_scene, tmp_path):
     for e in evals:
         assert e["gap"] == pytest.approx(e["eval_train"]["psnr"] - e["eval"]["psnr"])
         assert 5 < e["eval_train"]["psnr"] < 40 and 5 < e["eval"]["psnr"] < 40
+
+
+def test_eval_without_the_building_colour_match_writes_its_own_report(tiny_run, capsys):
+    main = evaluate_run(tiny_run, with_lpips=False)
+    assert main["building_colour_match"] is True
+    assert cli.main(["eval", str(tiny_run), "--no-lpips", "--no-colour-match", "--quiet"]) == 0
+    assert "building colour match off" in capsys.readouterr().out
+    off = json.loads((tiny_run / "eval_no_colour_match.json").read_text())
+    assert off["building_colour_match"] is False and (tiny_run / "eval_no_colour_match.md").is_file()
+    assert json.loads((tiny_run / "eval.json").read_text())["psnr"] == main["psnr"]  # the main report stays
+    run = open_run(tiny_run)
+    for row, i in zip(off["rows"], run.scene.indices("test")):
+        v = run.view(i)
+        with torch.no_grad():
+            pred = run.model.render(v, run.model.view_appearance(v))["image"].clamp(0, 1)
+        truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (v["width"], v["height"]))
+        assert row["psnr"] == pytest.approx(psnr(pred, truth), rel=1e-6)
+    assert off["psnr"] != main["psnr"]

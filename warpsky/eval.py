@@ -44,18 +44,20 @@ def target_image(view: dict, scene_root: str | os.PathLike, target: str) -> tupl
 
 @torch.no_grad()
 def evaluate_views(model: SplatModel, views: Iterable[dict], scene_root: str | os.PathLike, half: bool = False,
-                   target: str = "auto", lpips: Metric | None = None) -> list[dict]:
+                   target: str = "auto", lpips: Metric | None = None, colour_match: bool = True) -> list[dict]:
     """One row per view (:func:`warpsky.model.device_view`, on the model's device): ``name``,
     ``psnr`` [dB], ``ssim``, ``lpips`` (None without the metric), ``target``,
     ``render_seconds`` (rasterize + sky, the appearance given) and, for views with masks,
     ``regions``: PSNR per region and after the oracle colour fit
-    (:func:`warpsky.diagnostics.error_split`, on the scored pixels)."""
+    (:func:`warpsky.diagnostics.error_split`, on the scored pixels). ``colour_match`` False leaves
+    out the building colour match (ModelConfig.building_colour_match: the Gaussians' colour fitted
+    to the photo's seen static pixels); the sky colour match is part of training and stays."""
     rows = []
     for v in views:
         w = v["width"]
         cols = slice(0, w // 2) if half else slice(None)
         seen = {**v, **{k: v[k][:, cols] for k in ("image", "sky", "static") if k in v}}
-        app = model.view_appearance(seen, colour_match=True)
+        app = model.view_appearance(seen, colour_match=colour_match)
         _sync(model.device)
         t0 = time.perf_counter()
         pred = model.render(v, app)["image"].clamp(0, 1)
@@ -76,6 +78,7 @@ def markdown_table(report: dict) -> str:
     fmt = lambda x, p: "n/a" if x is None else f"{x:.{p}f}"  # noqa: E731
     lines = [f"Run `{report['run']}`, step {report['step']}, {report['split']} split, {report['protocol']} protocol, "
              f"target {report['target']}, "
+             f"building colour match {'on' if report.get('building_colour_match') else 'off'}, "
              f"{report['gaussians']} Gaussians, trained {report['train_seconds']:.0f} s, "
              f"render {report['render_fps']:.1f} FPS on {report['device']}.", "",
              "| photo | PSNR | SSIM | LPIPS |", "|---|---|---|---|"]
@@ -108,28 +111,31 @@ def region_table(report: dict) -> str:
 
 
 def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = False, target: str = "auto",
-                 with_lpips: bool = True, split: str = "test", progress: bool = False) -> dict:
+                 with_lpips: bool = True, split: str = "test", progress: bool = False, colour_match: bool = True) -> dict:
     """Evaluate the last checkpoint of ``run_dir`` on its ``split`` ("test", or "train" to see how
     well the training photos are fitted); write ``eval.json`` (``eval_half.json`` for the NeRF-W
     protocol, ``eval_train*.json`` for the training split) and the Markdown table beside it;
-    return the report. ``progress``: a progress bar over the photos (on stderr)."""
+    return the report. ``progress``: a progress bar over the photos (on stderr). ``colour_match``
+    False: without the building colour match (:func:`evaluate_views`), written to
+    ``eval*_no_colour_match.json`` so that the main report stays."""
     run = open_run(run_dir, device)
     ids = run.scene.indices(split)
     if not ids:
         raise ValueError(f"the scene of {run.root} has no {split} photos to evaluate")
     model = run.model
     lpips, note = lpips_metric(model.device) if with_lpips else (None, "LPIPS not computed (--no-lpips)")
-    evaluate_views(model, [run.view(ids[0])], run.scene.root, half, target)  # warm-up: compilation is not render time
+    evaluate_views(model, [run.view(ids[0])], run.scene.root, half, target, colour_match=colour_match)  # warm-up
     views = tqdm(map(run.view, ids), total=len(ids), desc=f"eval ({split})", unit="photo", disable=not progress)
-    rows = evaluate_views(model, views, run.scene.root, half, target, lpips)
+    rows = evaluate_views(model, views, run.scene.root, half, target, lpips, colour_match)
     report = {
         "run": str(run.root), "step": run.step, "split": split, "protocol": "nerfw-half" if half else "full",
         "target": rows[0]["target"], **summarize(rows), "lpips_note": note,
         "train_seconds": run.train_seconds, "render_fps": len(rows) / sum(r["render_seconds"] for r in rows),
         "gaussians": model.num_gaussians, "device": str(model.device),
-        "baseline": run.cfg.train.baseline, "rows": rows,
+        "baseline": run.cfg.train.baseline, "building_colour_match": colour_match and model.models_appearance
+        and model.networks.config.building_colour_match, "rows": rows,
     }
-    stem = "eval" + ("_train" if split == "train" else "") + ("_half" if half else "")
+    stem = "eval" + ("_train" if split == "train" else "") + ("_half" if half else "") + ("" if colour_match else "_no_colour_match")
     for name, text in ((f"{stem}.json", json.dumps(report, indent=2) + "\n"), (f"{stem}.md", markdown_table(report))):
         with atomic_target(run.root / name) as tmp:
             Path(tmp).write_text(text)

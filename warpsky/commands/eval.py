@@ -20,6 +20,9 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="test", choices=["test", "train"],
                    help="photos to score (default test; train shows how well the training photos are fitted)")
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
+    p.add_argument("--no-colour-match", action="store_true",
+                   help="without the building colour match (the Gaussians' colour fitted to each test photo's static "
+                        "pixels, on by default); writes eval*_no_colour_match.json beside the main report")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -28,6 +31,6 @@ def run(args) -> int:
     from warpsky.eval import evaluate_run, markdown_table
 
     report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips,
-                          split=args.split, progress=not args.quiet)
+                          split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match)
     print(markdown_table(report), end="")
     return 0
