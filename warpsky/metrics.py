@@ -23,11 +23,22 @@ Metric = Callable[[torch.Tensor, torch.Tensor], float]
 ALEXNET_WEIGHTS = "alexnet-owt-7be5be79.pth"
 
 
-def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> float:
-    """PSNR [dB] of images [..., 3] in [0,1] (over ``mask`` [...] pixels when given)."""
+def psnr_tensor(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """PSNR [dB] of images [..., 3] in [0,1] (over the nonzero pixels of ``mask`` [...] when
+    given; NaN for an empty mask) as a 0-d tensor on their device, with no host sync (the
+    training step reads it back with its other terms)."""
     err = (pred.detach() - target).square().mean(-1)
-    mse = err[mask.bool()].mean() if mask is not None else err.mean()
-    return float(-10.0 * torch.log10(mse.clamp_min(1e-10)))
+    if mask is None:
+        mse = err.mean()
+    else:
+        keep = mask.bool().to(err.dtype)
+        mse = (err * keep).sum() / keep.sum()
+    return -10.0 * torch.log10(mse.clamp_min(1e-10))
+
+
+def psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """:func:`psnr_tensor` as a Python float."""
+    return float(psnr_tensor(pred, target, mask))
 
 
 def ssim(pred: torch.Tensor, target: torch.Tensor) -> float:

@@ -33,7 +33,7 @@ import torch
 from warpsky.config import STRATEGY_FIELDS, RunConfig
 from warpsky.data.scene import Scene, SceneError
 from warpsky.losses import sky_aware_loss
-from warpsky.metrics import psnr
+from warpsky.metrics import psnr_tensor
 from warpsky.model import NEAR_PER_EXTENT, SplatModel, scene_extent
 from warpsky.models import SkyAwareModel
 from warpsky.strategy import DefaultStrategy
@@ -196,7 +196,7 @@ class Trainer:
             infos.append(info)
             keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
             values = [torch.as_tensor(x, device=self.device).detach().reshape(()).double() for x in terms.values()]
-            values.append(torch.tensor(psnr(out["image"], v["image"], keep), dtype=torch.float64, device=self.device))
+            values.append(psnr_tensor(out["image"], v["image"], keep).double())
             part = torch.stack(values) / t.batch_size
             sums, names = (part if sums is None else sums + part), [*terms, "psnr"]
         # the batch means on every process; then the same gradients everywhere
