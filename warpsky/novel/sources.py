@@ -154,8 +154,8 @@ def mix(model: SplatModel, a: Appearance, b: Appearance, t: float) -> Appearance
     the mix of the two building colour fits when both had one (warpsky.models.colour_fit)."""
     both = lambda x, y: (1 - t) * x + t * y if x is not None and y is not None else None  # noqa: E731
     app = model.networks.appearance_from(both(a.l_s, b.l_s), both(a.l_b, b.l_b), sky_gain=both(a.sky_gain, b.sky_gain))
-    gain, offset = both(a.colour_gain, b.colour_gain), both(a.colour_offset, b.colour_offset)
-    return dataclasses.replace(app, colour_gain=gain, colour_offset=offset if gain is not None else None)
+    return dataclasses.replace(app, colour_gain=both(a.colour_gain, b.colour_gain),
+                               colour_offset=both(a.colour_offset, b.colour_offset))
 
 
 def load_sky(path: str | os.PathLike, size: int, layout: str | None = None) -> torch.Tensor:
