@@ -308,11 +308,15 @@ class SplatModel:
 
 # ---------------------------------------------------------------------------- run folders
 
+def training_extent(scene: Scene) -> float:
+    """:func:`scene_extent` of the training cameras of ``scene`` [world units]."""
+    return scene_extent(torch.stack([scene.views[i].camera_center for i in scene.indices("train")]))
+
+
 def scene_near_plane(scene: Scene) -> float:
     """The near plane [world units] of a model trained on ``scene``: NEAR_PER_EXTENT times the
     extent of its training cameras."""
-    centres = torch.stack([scene.views[i].camera_center for i in scene.indices("train")])
-    return NEAR_PER_EXTENT * scene_extent(centres)
+    return NEAR_PER_EXTENT * training_extent(scene)
 
 
 @dataclass

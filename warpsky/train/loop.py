@@ -34,7 +34,7 @@ from warpsky.config import STRATEGY_FIELDS, RunConfig
 from warpsky.data.scene import Scene, SceneError
 from warpsky.losses import sky_aware_loss
 from warpsky.metrics import psnr_tensor
-from warpsky.model import NEAR_PER_EXTENT, SplatModel, scene_extent
+from warpsky.model import SplatModel, scene_near_plane, training_extent
 from warpsky.models import SkyAwareModel
 from warpsky.strategy import DefaultStrategy
 
@@ -77,11 +77,11 @@ class Trainer:
                              "off turn it off too (warpsky.config.with_choices does both)")
         torch.manual_seed(t.seed)  # network initialisation
         networks = None if t.baseline else SkyAwareModel(cfg.model).to(self.device)
-        self.extent = scene_extent(torch.stack([scene.views[i].camera_center for i in self.train_ids]))
+        self.extent = training_extent(scene)
         points = scene.points.to(self.device)
         features = networks.init_features(points) if networks is not None else None
         params = init_gaussians(points, scene.colors, t.sh_degree, t.init_opacity, features)
-        self.model = SplatModel(params, networks, sh_degree=0, near_plane=NEAR_PER_EXTENT * self.extent)
+        self.model = SplatModel(params, networks, sh_degree=0, near_plane=scene_near_plane(scene))
         self.optimizers = make_optimizers(self.model.params, self.gaussian_lrs(0), t.batch_size)
         self.model_optimizer = self._make_model_optimizer()
         #: each group's rate at step 0, which model_lrs decays (read before any step or checkpoint sets them)
