@@ -40,14 +40,14 @@ def run_sky(args) -> int:
 
 
 def run_ply(args) -> int:
-    from pathlib import Path
-
     from warpsky.model import open_run
-    from warpsky.novel.export import GAUSSIAN_WRITERS, export_gaussians
+    from warpsky.novel.export import export_gaussians, gaussian_writer
     from warpsky.novel.sources import fixed_appearance
 
-    if Path(args.out).suffix.lower() not in GAUSSIAN_WRITERS:
-        raise ValueError(f"-o {args.out}: the suffix picks the format; use {', '.join(GAUSSIAN_WRITERS)}")
+    try:  # before the run is opened
+        gaussian_writer(args.out)
+    except ValueError as err:
+        raise ValueError(f"-o {err}") from None
     run = open_run(args.run_dir, args.device)
     model = run.model
     if args.appearance:

@@ -25,13 +25,19 @@ def export_sky(appearance: Appearance | None, path: str | os.PathLike, layout: s
 GAUSSIAN_WRITERS = {".ply": write_ply, ".splat": write_splat, ".spz": write_spz}
 
 
+def gaussian_writer(path: str | os.PathLike):
+    """The writer of ``path``'s suffix (GAUSSIAN_WRITERS); ValueError naming the path and the
+    suffixes known for another one."""
+    writer = GAUSSIAN_WRITERS.get(os.path.splitext(os.fspath(path))[1].lower())
+    if writer is None:
+        raise ValueError(f"{path}: the suffix picks the format; use {', '.join(GAUSSIAN_WRITERS)}")
+    return writer
+
+
 def export_gaussians(model: SplatModel, appearance: Appearance | None, path: str | os.PathLike) -> int:
     """Write the Gaussians with ``appearance`` baked in as the format of ``path``'s suffix
-    (GAUSSIAN_WRITERS: standard 3DGS PLY, .splat, .spz); returns their number. ValueError for
-    another suffix, naming it and the ones known."""
-    suffix = os.path.splitext(os.fspath(path))[1].lower()
-    if suffix not in GAUSSIAN_WRITERS:
-        raise ValueError(f"{path}: unknown Gaussian file suffix {suffix!r}; use {', '.join(GAUSSIAN_WRITERS)}")
+    (:func:`gaussian_writer`: standard 3DGS PLY, .splat, .spz); returns their number."""
+    writer = gaussian_writer(path)
     b = model.bake(appearance)
-    GAUSSIAN_WRITERS[suffix](path, *(t.cpu().numpy() for t in (b.means, b.quats, b.scales, b.opacities, b.sh)))
+    writer(path, *(t.cpu().numpy() for t in (b.means, b.quats, b.scales, b.opacities, b.sh)))
     return int(b.means.shape[0])
