@@ -82,9 +82,11 @@ def test_bad_fields_are_named():
         to_warp_struct(ScreenGaussians, means2d=m2, conics=cn, opacity=op)
     with pytest.raises(ValueError, match=r"ScreenGaussians.opacities: expected a tensor of 1 dimension"):
         to_warp_struct(ScreenGaussians, means2d=m2, conics=cn, opacities=torch.zeros(4, 2))
-    with pytest.raises(RuntimeError, match="inner shape is \\(3,\\)"):  # Warp's own message (from_torch)
+    with pytest.raises(ValueError, match=r"ScreenGaussians.conics: cannot view a tensor of shape \(4, 2\) as Warp "
+                                         r"vec3f: its last dimension\(s\) must be \(3,\)"):
         to_warp_struct(ScreenGaussians, means2d=m2, conics=torch.zeros(4, 2), opacities=op)
-    with pytest.raises(RuntimeError, match="Cannot convert Torch type torch.int32"):
+    with pytest.raises(TypeError, match=r"ScreenGaussians.opacities: cannot view a torch.int32 tensor as Warp float32: "
+                                        r"it needs torch.float32"):
         to_warp_struct(ScreenGaussians, means2d=m2, conics=cn, opacities=torch.zeros(4, dtype=torch.int32))
 
 
@@ -116,3 +118,24 @@ def test_strided_views_are_not_copied(device):
     means2d = to_warp_struct(ScreenGaussians, means2d=Strided(packed[:, 3:5]), conics=packed[:, :3],
                              opacities=packed[:, 8]).means2d
     assert means2d.data == packed[:, 3:5].data_ptr()
+
+
+@pytest.mark.parametrize("shape, dtype, index", [
+    ((7,), None, None), ((7,), wp.int32, None), ((5, 3), wp.vec3, None), ((5, 4), wp.vec4, None),
+    ((1, 4, 4), wp.mat44, None), ((1, 3, 3), wp.mat33, None), ((6, 3, 8, 8), None, None), ((3,), wp.vec3, None),
+    ((5, 9), wp.vec2, (slice(None), slice(3, 5))), ((4, 2, 6), None, (slice(None), 1)),
+])
+def test_descriptors_equal_warps_own(device, shape, dtype, index):
+    """``to_warp`` builds Warp's array descriptor itself (faster than ``wp.from_torch``): field
+    for field it is the one Warp makes, for contiguous tensors, strided views, one vector and the
+    matrices of the camera."""
+    from warpsky.ops.interop import to_warp
+
+    torch_dtype = torch.int32 if dtype is wp.int32 else torch.float32
+    t = torch.arange(int(torch.tensor(shape).prod()), device=device).to(torch_dtype).reshape(shape)
+    if index is not None:
+        t = t[index]
+    ours = to_warp(t, dtype, strided=True)
+    theirs = wp.from_torch(t, dtype=dtype, return_ctype=True)
+    fields = lambda d: (d.data, d.grad, d.ndim, d.flags, tuple(d.shape), tuple(d.strides))  # noqa: E731
+    assert fields(ours) == fields(theirs)

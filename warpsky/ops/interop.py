@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import functools
+import struct
 
 import torch
 import warp as wp
@@ -22,19 +24,75 @@ def warp_device(device: torch.device) -> wp.context.Device:
 def to_warp(t: torch.Tensor, dtype=None, strided: bool = False):
     """A Warp kernel argument viewing ``t`` (detached): the low-level array descriptor, which
     costs less than a ``wp.array`` to make and to launch with (docs/benchmarks.md); it keeps the
-    viewed tensor alive. ``dtype`` a Warp vector type groups the last dimension (e.g. [N,3]
-    float32 -> wp.vec3 [N]). Like a torch op's, the view is valid for work queued on torch's
-    stream.
+    viewed tensor alive. ``dtype`` a Warp vector or matrix type groups the last dimension(s)
+    (e.g. [N,3] float32 -> wp.vec3 [N]); None takes the scalar type of ``t``'s dtype. Like a
+    torch op's, the view is valid for work queued on torch's stream.
 
     ``t`` is made contiguous (a copy where it is not), unless ``strided``: then a view with
     strides (a column slice, e.g.) is passed as it is, with no copy, where Warp can index it
     (the components of ``dtype`` contiguous, no broadcast dimension); the kernels index every
     array through its strides. A kernel that writes into ``t`` must get it that way or
-    contiguous already, since a copy would take the writes."""
-    t = t.detach()
+    contiguous already, since a copy would take the writes.
+
+    The descriptor is built here rather than by ``wp.from_torch(..., return_ctype=True)``, which
+    makes the same one after checks for gradients and dtype families that warpsky never needs:
+    2 against 8 us a view on the CPU, about 50 views a rasterize forward+backward
+    (docs/benchmarks.md). TypeError when ``t``'s dtype is not the scalar type of ``dtype``,
+    ValueError when its last dimensions are not ``dtype``'s shape."""
+    torch_dtype, scalar_bytes, inner = _view_layout(dtype if dtype is not None else _warp_scalar(t.dtype))
+    if t.dtype != torch_dtype:
+        raise TypeError(f"cannot view a {t.dtype} tensor as Warp {_type_name(dtype, t)}: it needs {torch_dtype}")
+    n_inner = len(inner)
+    if n_inner and (t.dim() < n_inner or tuple(t.shape[-n_inner:]) != inner):
+        raise ValueError(f"cannot view a tensor of shape {tuple(t.shape)} as Warp {_type_name(dtype, t)}: its last "
+                         f"dimension(s) must be {inner}")
     if not (strided and _warp_can_view(t, dtype)):
         t = t.contiguous()
-    return wp.from_torch(t, dtype=dtype, return_ctype=True)
+    nd = t.dim() - n_inner
+    if nd == 0:  # one vector or matrix: an array of one
+        shape, strides, nd = (1, 0, 0, 0), (scalar_bytes, 0, 0, 0), 1  # as Warp makes it (one element)
+    elif nd == 1:  # the common case, spelled out (a third of the cost of the general one)
+        shape, strides = (t.shape[0], 0, 0, 0), (t.stride(0) * scalar_bytes, 0, 0, 0)
+    elif nd > _MAX_DIMS:
+        raise ValueError(f"cannot view a tensor of shape {tuple(t.shape)} as Warp {_type_name(dtype, t)}: Warp arrays "
+                         f"have at most {_MAX_DIMS} dimensions")
+    else:
+        pad = (0,) * (_MAX_DIMS - nd)
+        shape = (*t.shape[:nd], *pad)
+        strides = (*(st * scalar_bytes for st in t.stride()[:nd]), *pad)
+    desc = _ARRAY_T.from_buffer_copy(_PACKED.pack(t.data_ptr(), 0, *shape, *strides, nd, 0))
+    desc._ref = t  # keeps the viewed memory alive for as long as the descriptor
+    return desc
+
+
+#: Warp's array descriptor type (``array_t``; its module differs between Warp versions), the
+#: most dimensions it holds, and its fields packed in order: data and grad pointers, shape and
+#: strides (bytes), ndim, flags. Filling it from bytes costs half what its constructor does.
+_ARRAY_T = type(wp.from_torch(torch.zeros(1), return_ctype=True))
+_MAX_DIMS = 4
+_PACKED = struct.Struct(f"<QQ{_MAX_DIMS}i{_MAX_DIMS}iHH4x")
+if ([(name, getattr(_ARRAY_T, name).offset) for name, _ in _ARRAY_T._fields_]
+        != [("data", 0), ("grad", 8), ("shape", 16), ("strides", 32), ("ndim", 48), ("flags", 50)]
+        or ctypes.sizeof(_ARRAY_T) != _PACKED.size):
+    raise ImportError(f"warp {wp.__version__}: its array descriptor's layout is not the one warpsky.ops.interop packs")
+
+
+@functools.cache
+def _warp_scalar(torch_dtype: torch.dtype):
+    """The Warp scalar type of a torch dtype (float32 -> wp.float32, int32 -> wp.int32, ...)."""
+    return wp.dtype_from_torch(torch_dtype)
+
+
+@functools.cache
+def _view_layout(dtype) -> tuple[torch.dtype, int, tuple[int, ...]]:
+    """(torch dtype, bytes per scalar, inner shape) of the tensors that view as an array of the
+    Warp type ``dtype`` (a scalar, vector or matrix type)."""
+    scalar = getattr(dtype, "_wp_scalar_type_", dtype)
+    return wp.dtype_to_torch(scalar), ctypes.sizeof(scalar._type_), tuple(getattr(dtype, "_shape_", ()))
+
+
+def _type_name(dtype, t: torch.Tensor) -> str:
+    return (dtype if dtype is not None else _warp_scalar(t.dtype)).__name__
 
 
 def _warp_can_view(t: torch.Tensor, dtype) -> bool:
@@ -67,8 +125,8 @@ def to_warp_struct(struct, **fields):
     ``to_warp(..., strided=True)`` does); any other field takes its value. The instance keeps
     the viewed tensors alive.
 
-    Raises TypeError naming the fields missing or unknown, ValueError naming a tensor of the
-    wrong dimension count (``to_warp`` names a wrong dtype or inner shape)."""
+    Raises TypeError naming the fields missing or unknown, or a field's tensor of the wrong dtype;
+    ValueError naming a field's tensor of the wrong inner shape or dimension count."""
     if fields.keys() != struct.vars.keys():
         missing = [k for k in struct.vars if k not in fields]
         unknown = [k for k in fields if k not in struct.vars]
@@ -84,7 +142,10 @@ def to_warp_struct(struct, **fields):
         strided = isinstance(value, Strided)
         if strided:
             value = value.tensor
-        view = to_warp(value, dtype, strided=strided)
+        try:
+            view = to_warp(value, dtype, strided=strided)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"{struct.key}.{name}: {e}") from None
         if view.ndim != ndim:
             raise ValueError(f"{struct.key}.{name}: expected a tensor of {ndim} dimension(s) of {dtype.__name__}, "
                              f"got shape {tuple(value.shape)}")
