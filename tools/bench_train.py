@@ -15,7 +15,13 @@ is of the rest of the step.
 Each run trains ``--iterations`` steps timed as a whole (it/s over the run, the photo draws and
 densification included), then ``--profile-steps`` more steps with a device synchronisation after
 each stage, which gives the share of a step per stage (the synchronisations make those steps
-slower than the timed ones; read the shares, not the sums).
+slower than the timed ones; read the shares, not the sums). ``--host-profile N`` then runs N
+more steps under cProfile (the Python functions with the most time of their own) and N under
+torch.profiler (the torch ops by host time, and the device time per step): where the host time of
+a step goes, which the per-stage table cannot split. ``--eval`` scores each run's Gaussians on the
+scene's test photos at the end (``warpsky.eval.evaluate_views``, full and NeRF-W half protocols;
+gsplat's Gaussians are rendered by warpsky's rasteriser for it, whose images differ from gsplat's
+by about 1e-3).
 """
 
 from __future__ import annotations
@@ -39,10 +45,14 @@ RUNS = ("gsplat", "baseline", "method")
 
 
 class StageClock:
-    """Milliseconds per named stage, each ended by a device synchronisation."""
+    """Milliseconds per named stage, each ended by a device synchronisation. Inside a "step"
+    stage the times of each stage add up over the step (a stage run several times a step, such
+    as one Adam per parameter, counts once with its sum), and "other" is the rest of the step:
+    the host work outside the named stages."""
 
     def __init__(self, device: torch.device):
         self.device, self.ms = device, defaultdict(list)
+        self._step: dict[str, float] | None = None
 
     def sync(self):
         if self.device.type == "cuda":
@@ -50,11 +60,23 @@ class StageClock:
 
     @contextlib.contextmanager
     def stage(self, name: str):
+        if name == "step":
+            self._step = defaultdict(float)
         self.sync()
         t0 = time.perf_counter()
         yield
         self.sync()
-        self.ms[name].append(1e3 * (time.perf_counter() - t0))
+        ms = 1e3 * (time.perf_counter() - t0)
+        if name == "step":
+            for k, v in self._step.items():
+                self.ms[k].append(v)
+            self.ms["other"].append(ms - sum(self._step.values()))
+            self.ms["step"].append(ms)
+            self._step = None
+        elif self._step is not None:
+            self._step[name] += ms
+        else:
+            self.ms[name].append(ms)
 
     def wrap(self, name: str, fn):
         def timed(*args, **kwargs):
@@ -64,6 +86,50 @@ class StageClock:
 
     def table(self) -> dict[str, float]:
         return {k: statistics.median(v) for k, v in self.ms.items()}
+
+
+def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
+    """Tables of ``steps`` calls of ``step()``: cProfile's functions by own time, then the torch
+    ops by host time and the device time per step (torch.profiler)."""
+    import cProfile
+    import io
+    import pstats
+
+    from torch.profiler import ProfilerActivity, profile
+
+    out = io.StringIO()
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(steps):
+        step()
+    StageClock(device).sync()
+    prof.disable()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
+    with profile(activities=activities) as tp:
+        for _ in range(steps):
+            step()
+        StageClock(device).sync()
+    averages = tp.key_averages()
+    out.write(averages.table(sort_by="self_cpu_time_total", row_limit=top))
+    if device.type == "cuda":
+        out.write(averages.table(sort_by="self_device_time_total", row_limit=top))
+        device_ms = sum(e.self_device_time_total for e in averages) / 1e3 / steps
+        out.write(f"\ndevice time per step (all kernels and copies): {device_ms:.2f} ms\n")
+    return out.getvalue()
+
+
+def test_scores(model, scene, device: torch.device) -> dict[str, float]:
+    """Mean test PSNR [dB] (full and NeRF-W half protocols) and SSIM (full) of ``model`` (a
+    warpsky.model.SplatModel) on ``scene``'s test photos."""
+    from warpsky.eval import evaluate_views
+    from warpsky.metrics import summarize
+    from warpsky.model import device_view
+
+    views = [device_view(scene[i], device, masks=scene.has_masks) for i in scene.indices("test")]
+    full = summarize(evaluate_views(model, views, scene.root))
+    half = summarize(evaluate_views(model, views, scene.root, half=True))
+    return {"psnr": full["psnr"], "psnr_half": half["psnr"], "ssim": full["ssim"]}
 
 
 def peak_mb(device: torch.device) -> float:
@@ -86,7 +152,7 @@ def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device):
     from warpsky.train.loop import Trainer
 
     cfg = preset("default")
-    cfg = cfg.replace(iterations=args.iterations + args.profile_steps, max_side=args.max_side, seed=args.seed)
+    cfg = cfg.replace(iterations=args.iterations + args.profile_steps + 2 * args.host_profile, max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
     return Trainer(open_scene(scene_dir, cfg), cfg, device)
@@ -129,8 +195,11 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     seconds = time.perf_counter() - t0
     peak = peak_mb(device)
     profile_warpsky(trainer, clock, args.profile_steps)
+    if args.host_profile:
+        print(f"host profile, warpsky {kind}:\n" + host_profile(trainer.train_step, args.host_profile, device), flush=True)
+    scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
     return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
-                gaussians=trainer.model.num_gaussians, stages=clock.table())
+                gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)
 
 
 # ----------------------------------------------------------------------------------------- gsplat
@@ -156,7 +225,7 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     views = [trainer.view(i) for i in ids]
     generator = torch.Generator().manual_seed(args.seed)
     ones = None
-    total = args.iterations + args.profile_steps
+    total = args.iterations + args.profile_steps + 2 * args.host_profile
 
     def step(i: int, clock: StageClock | None):
         nonlocal ones
@@ -193,25 +262,40 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     clock.sync()
     seconds = time.perf_counter() - t0
     peak = peak_mb(device)
-    for i in range(args.iterations, total):
+    for i in range(args.iterations, args.iterations + args.profile_steps):
         with clock.stage("step"):
             step(i, clock)
+    if args.host_profile:
+        steps = iter(range(args.iterations + args.profile_steps, total))
+        print("host profile, gsplat:\n" + host_profile(lambda: step(next(steps), None), args.host_profile, device),
+              flush=True)
+    scores = {}
+    if args.eval:
+        from warpsky.model import SplatModel
+
+        plain = SplatModel(dict(params), None, sh_degree=3, near_plane=trainer.model.near_plane)
+        scores = test_scores(plain, trainer.scene, device)
     return dict(run="gsplat plain 3DGS", seconds=seconds, its=args.iterations / seconds, peak=peak,
-                gaussians=params["means"].shape[0], stages=clock.table())
+                gaussians=params["means"].shape[0], stages=clock.table(), scores=scores)
 
 
 # ------------------------------------------------------------------------------------------ report
 
 def report(rows: list[dict], header: str) -> str:
     lines = [f"### training speed, {header}", "",
-             "| run | steps | seconds | it/s | peak device MB | Gaussians at the end |", "|---|---|---|---|---|---|"]
+             "| run | steps | seconds | it/s | peak device MB | Gaussians at the end | test PSNR full / half | test SSIM |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         peak = "-" if math.isnan(r["peak"]) else f"{r['peak']:.0f}"
-        lines.append(f"| {r['run']} | {r['steps']:,} | {r['seconds']:.1f} | {r['its']:.1f} | {peak} | {r['gaussians']:,} |")
-    stages = [k for k in dict.fromkeys(k for r in rows for k in r["stages"]) if k != "step"]
-    lines += ["", "Median ms per stage of the profiled steps (synchronised after each stage):", "",
+        sc = r["scores"]
+        quality = (f"{sc['psnr']:.2f} / {sc['psnr_half']:.2f} | {sc['ssim']:.3f}") if sc else "- | -"
+        lines.append(f"| {r['run']} | {r['steps']:,} | {r['seconds']:.1f} | {r['its']:.1f} | {peak} | {r['gaussians']:,} "
+                     f"| {quality} |")
+    stages = [k for k in dict.fromkeys(k for r in rows for k in r["stages"]) if k not in ("other", "step")]
+    lines += ["", "Median ms per stage of the profiled steps (synchronised after each stage; a stage's calls "
+              "within a step add up; other: the step's host work outside the stages):", "",
               "| stage | " + " | ".join(r["run"] for r in rows) + " |", "|---|" + "---|" * len(rows)]
-    for k in [*stages, "step"]:
+    for k in [*stages, "other", "step"]:
         lines.append(f"| {k} | " + " | ".join(f"{r['stages'][k]:.2f}" if k in r["stages"] else "-" for r in rows) + " |")
     return "\n".join(lines) + "\n"
 
@@ -223,6 +307,9 @@ def main() -> None:
     ap.add_argument("--max-side", type=int, default=626, help="long side of the training photos [px]")
     ap.add_argument("--iterations", type=int, default=7000, help="timed steps per run")
     ap.add_argument("--profile-steps", type=int, default=100, help="steps with per-stage timing after the timed ones")
+    ap.add_argument("--host-profile", type=int, default=0, metavar="N",
+                    help="after the profiled steps, N steps under cProfile and N under torch.profiler (printed)")
+    ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
     ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md")
