@@ -63,3 +63,22 @@ def test_state_round_trip():
     h = StepGuard()
     h.load_state_dict(g.state_dict())
     assert h.state_dict() == g.state_dict()
+
+
+def test_probe_flags_exactly_the_non_finite_gradients():
+    """probe's float64 norms are finite exactly when every element is: a gradient of huge finite
+    values (whose float32 square sum would overflow) passes, NaN and inf do not, and gradients
+    that are None are left out."""
+    params = {name: torch.nn.Parameter(torch.zeros(4)) for name in ("big", "nan", "inf", "none")}
+    params["big"].grad = torch.full((4,), 3e38)
+    params["nan"].grad = torch.tensor([0.0, float("nan"), 0.0, 0.0])
+    params["inf"].grad = torch.tensor([0.0, 0.0, -float("inf"), 0.0])
+    names, values = StepGuard.probe(torch.tensor(2.5), params.items())
+    assert names == ["loss", "big", "nan", "inf"] and values.dtype == torch.float64
+    v = values.tolist()
+    assert v[0] == 2.5 and v[1] == pytest.approx(6e38, rel=1e-6)
+    assert v[2] != v[2] and v[3] == float("inf")
+    guard = StepGuard()
+    assert guard.judge(7, names, v, params.items()).action == "skip"
+    assert guard.events == [{"step": 7, "event": "skip", "non_finite": "nan"}]
+    assert all(p.grad is None for p in params.values())

@@ -167,7 +167,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     model = trainer.model
     model.view_appearance = clock.wrap("encoders (appearance)", model.view_appearance)
     model.render = clock.wrap("render (bake, rasterize, sky)", model.render)
-    trainer.guard.check = clock.wrap("guard", trainer.guard.check)
+    trainer.guard.probe = clock.wrap("guard", trainer.guard.probe)
     trainer.strategy.step_post_backward = clock.wrap("densification", trainer.strategy.step_post_backward)
     loop.sky_aware_loss = clock.wrap("loss", saved["loss"])
     torch.Tensor.backward = clock.wrap("backward", saved["backward"])
@@ -179,7 +179,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     finally:
         for name in ("view_appearance", "render"):
             delattr(model, name)
-        del trainer.guard.check, trainer.strategy.step_post_backward
+        del trainer.guard.probe, trainer.strategy.step_post_backward
         loop.sky_aware_loss, torch.Tensor.backward, torch.optim.Adam.step = saved["loss"], saved["backward"], saved["adam"]
 
 

@@ -1,8 +1,12 @@
 """Numerical guard of the training loop: non-finite losses or gradients never reach the
 parameters, and a run that keeps failing goes back to its last good state, saying so.
 
-Per step, after ``backward()`` and before the optimizers step, :meth:`StepGuard.check` looks at
-the loss and every gradient:
+Per step, after ``backward()`` and before the optimizers step, the guard looks at the loss and
+every gradient: :meth:`StepGuard.probe` queues, on the device, one float64 value per tensor
+(the loss, and each gradient's L2 norm accumulated in float64, which is finite exactly when
+every element is, float32 values being far below float64's range), and :meth:`StepGuard.judge`
+reads them once they are on the host (the trainer reads them with its loss terms, in the step's
+one read back); :meth:`StepGuard.check` does both:
 
 - all finite: the step goes ahead ("ok"); every ``snapshot_every`` good steps the caller is
   asked to keep a snapshot (:attr:`Verdict.snapshot`);
@@ -17,6 +21,7 @@ metrics file and the progress bar.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Iterable
 
@@ -46,19 +51,28 @@ class StepGuard:
     rollbacks: int = 0
     good_steps: int = 0
 
-    def check(self, step: int, loss: torch.Tensor, named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
-        """Judge one step (see the module doc). On "skip"/"rollback" the gradients of
-        ``named_params`` are set to None, so no optimizer moves with them."""
-        named = list(named_params)
-        # every finiteness test on the device, then one host sync for them all
-        checked = [("loss", loss)] + [(name, p.grad) for name, p in named if p.grad is not None]
-        finite = torch.stack([torch.isfinite(t).all() for _, t in checked]).tolist()
-        bad = next((name for (name, _), ok in zip(checked, finite) if not ok), None)
+    @staticmethod
+    def probe(loss: torch.Tensor, named_params: Iterable[tuple[str, torch.Tensor]]) -> tuple[list[str], torch.Tensor]:
+        """(names, values [1 + G] float64 on the device): "loss" and the loss, then the name and
+        the float64 L2 norm of every gradient present (G of them); no host sync (one fused
+        norm launch for all gradients)."""
+        named = [(name, p.grad) for name, p in named_params if p.grad is not None]
+        values = [loss.detach().reshape(1).double()]
+        if named:
+            values.append(torch.stack(torch._foreach_norm([g for _, g in named], 2, dtype=torch.float64)))
+        return ["loss", *(name for name, _ in named)], torch.cat(values)
+
+    def judge(self, step: int, names: list[str], values: list[float],
+              named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
+        """Judge one step (module doc) from the host ``values`` of :meth:`probe`'s ``names``. On
+        "skip"/"rollback" the gradients of ``named_params`` are set to None, so no optimizer moves
+        with them."""
+        bad = next((name for name, v in zip(names, values) if not math.isfinite(v)), None)
         if bad is None:
             self.bad_in_row = 0
             self.good_steps += 1
             return Verdict("ok", snapshot=self.good_steps % self.snapshot_every == 1)
-        for _, p in named:
+        for _, p in named_params:
             p.grad = None
         self.bad_in_row += 1
         if self.bad_in_row < self.max_bad_in_row:
@@ -71,6 +85,12 @@ class StepGuard:
                                    "state; lower the learning rates or check the input photos")
         self.events.append({"step": step, "event": "rollback", "non_finite": bad})
         return Verdict("rollback")
+
+    def check(self, step: int, loss: torch.Tensor, named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
+        """:meth:`probe` and :meth:`judge` with their own host sync."""
+        named = list(named_params)
+        names, values = self.probe(loss, named)
+        return self.judge(step, names, values.tolist(), named)
 
     def state_dict(self) -> dict:
         return {"events": list(self.events), "bad_in_row": self.bad_in_row, "rollbacks": self.rollbacks,

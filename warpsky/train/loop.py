@@ -123,7 +123,7 @@ class Trainer:
         groups = [{"params": rest, "lr": lr_model}] + ([{"params": texels, "lr": lr_texels}] if texels else [])
         _, eps_factor, betas = batch_adam(t.batch_size)
         return torch.optim.Adam(groups + ([{"params": background, "lr": lr_model}] if background else []),
-                                eps=1e-8 * eps_factor, betas=betas)
+                                eps=1e-8 * eps_factor, betas=betas, fused=self.device.type == "cuda" or None)
 
     def gaussian_lrs(self, step: int) -> dict[str, float]:
         """Learning rate of each Gaussian parameter at ``step`` (means decay, scaled by the extent),
@@ -195,15 +195,18 @@ class Trainer:
             (terms["total"] / t.batch_size).backward()
             infos.append(info)
             keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
-            values = [torch.as_tensor(x, device=self.device).detach().reshape(()).double() for x in terms.values()]
-            values.append(psnr_tensor(out["image"], v["image"], keep).double())
-            part = torch.stack(values) / t.batch_size
+            part = torch.stack([*(x.detach() for x in terms.values()), psnr_tensor(out["image"], v["image"], keep)])
+            part = part.double() / t.batch_size
             sums, names = (part if sums is None else sums + part), [*terms, "psnr"]
         # the batch means on every process; then the same gradients everywhere
         self.world.all_reduce_sum(sums)
-        self.world.all_reduce_grads([p for _, p in model.named_parameters()])
-        row = dict(zip(names, sums.tolist()))
-        verdict = self.guard.check(self.step, sums[names.index("total")], list(model.named_parameters()))
+        named = list(model.named_parameters())
+        self.world.all_reduce_grads([p for _, p in named])
+        # the step's one read back: its loss terms and the guard's values together
+        checked, probed = self.guard.probe(sums[names.index("total")], named)
+        values = torch.cat([sums, probed]).tolist()
+        row = dict(zip(names, values[: len(names)]))
+        verdict = self.guard.judge(self.step, checked, values[len(names):], named)
         counts = {}
         if verdict.action == "ok":
             if verdict.snapshot:
