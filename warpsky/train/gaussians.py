@@ -78,9 +78,11 @@ def batch_adam(batch: int) -> tuple[float, float, tuple[float, float]]:
 def make_optimizers(params: dict[str, nn.Parameter], lrs: dict[str, float], batch: int = 1) -> dict[str, torch.optim.Adam]:
     """One Adam per parameter (the strategy ops look parameters up by identity), learning
     rate ``lrs[name]`` (already scaled for the batch), eps and betas for ``batch`` photos a
-    step (:func:`batch_adam`)."""
+    step (:func:`batch_adam`). On CUDA torch's fused Adam (one kernel per parameter and step,
+    the same update as its default multi-tensor one up to rounding), which a training step is
+    short enough to feel: the default launches about ten kernels per parameter."""
     _, eps_factor, betas = batch_adam(batch)
-    return {name: torch.optim.Adam([p], lr=lrs[name], eps=ADAM_EPS * eps_factor, betas=betas)
+    return {name: torch.optim.Adam([p], lr=lrs[name], eps=ADAM_EPS * eps_factor, betas=betas, fused=p.is_cuda or None)
             for name, p in params.items()}
 
 
