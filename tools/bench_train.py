@@ -9,8 +9,9 @@ gsplat (CUDA only) comes from its PyPI wheel, JIT-built at first use as tools/be
 nothing of it is committed. Its loop here is gsplat's usual plain 3DGS: the same initial Gaussians
 as warpsky's (sparse points, nearest-neighbour scales, SH degree 3 rising every 1,000 steps), one
 Adam per parameter with 3DGS's rates, ``gsplat.DefaultStrategy`` with its defaults, and
-0.8 L1 + 0.2 D-SSIM over a black background. Both libraries use kornia's SSIM, so the comparison
-is of the rest of the step.
+0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
+(``warpsky.losses.masked_dssim``: fused Warp kernels on CUDA, as gsplat's own trainer uses the
+fused-ssim package), so the comparison is of the rest of the step.
 
 Each run trains ``--iterations`` steps timed as a whole (it/s over the run, the photo draws and
 densification included), then ``--profile-steps`` more steps with a device synchronisation after

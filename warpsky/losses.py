@@ -8,10 +8,11 @@ sum (times the channels) and are 0 when the mask is empty.
 from __future__ import annotations
 
 import torch
-from kornia.metrics import ssim as _ssim_map
+from kornia.metrics import ssim as kornia_ssim
 
 from warpsky.config import LossConfig
 from warpsky.ops.cubemap import pad_cubemap
+from warpsky.ops.ssim import ssim_map
 
 
 def _mask(mask: torch.Tensor, image: torch.Tensor, name: str) -> torch.Tensor:
@@ -40,17 +41,24 @@ def masked_dssim(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, w
 
     Before the SSIM windows run, unmasked pixels of ``pred`` are replaced by ``target``, so
     transient pixels add no error (and get no gradient) even in windows that straddle the mask
-    edge. SSIM: Gaussian window of ``window`` taps (sigma 1.5), data range 1, reflect padding
-    (kornia), eps 0 (the constants c1, c2 keep the ratio finite), so identical images give 0.
+    edge. SSIM: Gaussian window of ``window`` taps (sigma 1.5), data range 1, reflect padding, eps
+    0 (the constants c1, c2 keep the ratio finite), so identical images give 0. On CUDA the fused
+    Warp kernels of :func:`warpsky.ops.ssim.ssim_map` (2 launches forward and backward instead of
+    kornia's dozens, in a step bound by launches); on the CPU kornia's map, the same to float32
+    rounding (tests/test_ssim.py) and 7x faster there (oneDNN's separable convolutions against a
+    single-threaded Warp kernel: 0.13 against 0.95 s forward+backward at 406 x 626, 2026-12-17).
     """
     _check_images(pred, target)
     w = _mask(mask, pred, "mask")
     filled = w * pred + (1.0 - w) * target
-    h, wd = pred.shape[-3:-1]
-    to_bchw = lambda x: x.reshape(-1, h, wd, x.shape[-1]).permute(0, 3, 1, 2)  # noqa: E731
-    ssim = _ssim_map(to_bchw(filled), to_bchw(target), window, max_val=1.0, eps=0.0)  # [B, 3, H, W]
-    wb = to_bchw(w)
-    return 1.0 - (wb * ssim).sum() / (wb.sum() * 3).clamp_min(1e-12)
+    if filled.is_cuda:
+        ssim = ssim_map(filled.float(), target.float(), window)  # [..., H, W, 3]
+    else:
+        h, wd = pred.shape[-3:-1]
+        to_bchw = lambda x: x.reshape(-1, h, wd, x.shape[-1]).permute(0, 3, 1, 2)  # noqa: E731
+        ssim = kornia_ssim(to_bchw(filled), to_bchw(target), window, max_val=1.0, eps=0.0)  # [B, 3, H, W]
+        w = to_bchw(w)
+    return 1.0 - (w * ssim).sum() / (w.sum() * 3).clamp_min(1e-12)
 
 
 def sky_opacity_loss(alpha: torch.Tensor, sky_mask: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
