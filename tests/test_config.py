@@ -181,3 +181,29 @@ def test_bad_config_values_name_the_field():
         ModelConfig(cubemap_size=0)
     with pytest.raises(ValueError, match="TrainConfig.sh_degree"):
         TrainConfig(sh_degree=4)
+
+
+def test_with_iterations_scales_the_schedule():
+    """A preset run shortened to 7,000 steps keeps the 3DGS proportions: densification over the
+    first half, opacity resets every tenth, SH bands every thirtieth (the default's 30,000-step
+    schedule times 7/30); fields that must stay positive stay so; nothing else changes."""
+    from warpsky.config import SCHEDULE_FIELDS, preset, with_iterations
+
+    base = preset("default")
+    short = with_iterations(base, 7000)
+    assert {k: getattr(short.train, k) for k in ("iterations", *SCHEDULE_FIELDS)} == {
+        "iterations": 7000, "refine_start": 117, "refine_stop": 3500, "refine_every": 23, "reset_every": 700,
+        "sh_degree_interval": 233}
+    assert short.replace(**{k: getattr(base.train, k) for k in ("iterations", *SCHEDULE_FIELDS)}) == base
+    tiny = with_iterations(preset("fast"), 1)
+    assert tiny.train.refine_every == tiny.train.sh_degree_interval == 1 and tiny.train.refine_start == 0
+
+
+def test_cli_iterations_scale_a_presets_schedule_but_flags_win(synth_scene, tmp_path):
+    from warpsky import cli
+
+    out = tmp_path / "run"
+    assert cli.main(["train", str(synth_scene), "-o", str(out), "--preset", "fast", "--iterations", "20",
+                     "--max-side", "16", "--refine-every", "7", "--quiet"]) == 0
+    train = json.loads((out / "config.json").read_text())["train"]
+    assert (train["refine_start"], train["refine_stop"], train["refine_every"], train["sh_degree_interval"]) == (4, 16, 7, 10)

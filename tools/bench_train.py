@@ -7,8 +7,9 @@ time goes; the table is appended to docs/benchmarks.md.
 
 gsplat (CUDA only) comes from its PyPI wheel, JIT-built at first use as tools/bench_gsplat.py says;
 nothing of it is committed. Its loop here is gsplat's usual plain 3DGS: the same initial Gaussians
-as warpsky's (sparse points, nearest-neighbour scales, SH degree 3 rising every 1,000 steps), one
-Adam per parameter with 3DGS's rates, ``gsplat.DefaultStrategy`` with its defaults, and
+as warpsky's (sparse points, nearest-neighbour scales, SH degree 3 rising a band at a time), one
+Adam per parameter with 3DGS's rates (fused, as warpsky's), ``gsplat.DefaultStrategy`` with its defaults but the schedule
+of warpsky's runs (both the 3DGS schedule scaled to the run's length), and
 0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
 (``warpsky.losses.masked_dssim``: fused Warp kernels on CUDA, as gsplat's own trainer uses the
 fused-ssim package), so the comparison is of the rest of the step.
@@ -148,12 +149,12 @@ def reset_peak(device: torch.device) -> None:
 
 def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device):
     """A warpsky Trainer of the ``default`` preset at the benchmark's size and length."""
-    from warpsky.config import as_baseline, preset
+    from warpsky.config import as_baseline, preset, with_iterations
     from warpsky.run_folder import open_scene
     from warpsky.train.loop import Trainer
 
-    cfg = preset("default")
-    cfg = cfg.replace(iterations=args.iterations + args.profile_steps + 2 * args.host_profile, max_side=args.max_side, seed=args.seed)
+    cfg = with_iterations(preset("default"), args.iterations + args.profile_steps + 2 * args.host_profile)
+    cfg = cfg.replace(max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
     return Trainer(open_scene(scene_dir, cfg), cfg, device)
@@ -219,8 +220,12 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     t = trainer.cfg.train
     lrs = {"means": t.lr_means * extent, "quats": t.lr_quats, "scales": t.lr_scales, "opacities": t.lr_opacities,
            "sh0": t.lr_sh0, "shN": t.lr_shN}
-    optimizers = {k: torch.optim.Adam([params[k]], lr=lr, eps=1e-15) for k, lr in lrs.items()}
-    strategy = DefaultStrategy(verbose=False)
+    # fused on CUDA, as warpsky's (warpsky.train.gaussians.make_optimizers)
+    optimizers = {k: torch.optim.Adam([params[k]], lr=lr, eps=1e-15, fused=True) for k, lr in lrs.items()}
+    # the schedule of warpsky's runs (the default preset's scaled to the run's length, as
+    # warpsky train --iterations and gsplat's own trainer scale it)
+    strategy = DefaultStrategy(verbose=False, refine_start_iter=t.refine_start, refine_stop_iter=t.refine_stop,
+                               refine_every=t.refine_every, reset_every=t.reset_every)
     strategy.check_sanity(params, optimizers)
     state = strategy.initialize_state(scene_scale=extent)
     views = [trainer.view(i) for i in ids]
@@ -232,7 +237,7 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
         nonlocal ones
         stage = clock.stage if clock is not None else (lambda name: contextlib.nullcontext())
         v = views[int(torch.randint(len(views), (1,), generator=generator))]
-        degree = min(3, i // 1000)
+        degree = min(3, i // t.sh_degree_interval)
         with stage("render (bake, rasterize, sky)"):
             rgb, alpha, info = rasterization(
                 params["means"], params["quats"], params["scales"].exp(), torch.sigmoid(params["opacities"]),

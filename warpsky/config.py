@@ -470,6 +470,24 @@ def with_ablation(cfg: RunConfig, name: str) -> RunConfig:
                                loss=dataclasses.replace(cfg.loss, **changes.get("loss", {})))
 
 
+#: TrainConfig fields counted in steps that belong to the schedule of a run's length (the step
+#: the densification starts and stops at, the steps between refines, opacity resets and SH bands).
+SCHEDULE_FIELDS = ("refine_start", "refine_stop", "refine_every", "reset_every", "sh_degree_interval")
+
+
+def with_iterations(cfg: RunConfig, iterations: int) -> RunConfig:
+    """``cfg`` for a run of ``iterations`` steps with its schedule (:data:`SCHEDULE_FIELDS`)
+    scaled by ``iterations / cfg.train.iterations``, as gsplat's trainer scales its steps: the
+    default preset's 30,000-step schedule (densify from 500 to 15,000, reset opacities every
+    3,000) would otherwise, in a 7,000-step run, grow Gaussians until the last step and reset
+    every opacity 1,000 steps before the end. The learning rates already decay over
+    ``iterations``. Fields that must stay >= 1 do."""
+    factor = iterations / cfg.train.iterations
+    scaled = {name: max(0 if name in ("refine_start", "refine_stop") else 1, round(getattr(cfg.train, name) * factor))
+              for name in SCHEDULE_FIELDS}
+    return cfg.replace(iterations=iterations, **scaled)
+
+
 def as_baseline(cfg: RunConfig) -> RunConfig:
     """``cfg`` as a plain 3DGS run: ``TrainConfig.baseline`` on (no networks, no masks, black
     background), and the switches that need masks or a model written as off (no sky module;

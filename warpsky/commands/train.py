@@ -74,7 +74,9 @@ def register(subparsers) -> None:
     p.add_argument("--config", metavar="CONFIG_JSON",
                    help="start from this config.json instead of a preset (a run's, or a run folder: repeats that run, "
                    "its scene unless SCENE_DIR is given; flags still override it; --auto is then off unless given)")
-    p.add_argument("--iterations", type=int, help="number of steps (overrides the preset; with --resume: the new total)")
+    p.add_argument("--iterations", type=int, help="number of steps (overrides the preset, whose densification, "
+                   "opacity-reset and SH schedule is scaled alike, as gsplat does; flags still set any of it; with "
+                   "--config the file's schedule stays; with --resume: the new total, the schedule kept)")
     add_device_option(p)
     p.add_argument("--baseline", action="store_true", help="plain 3DGS: no appearance, no sky, no masks")
     p.add_argument("--ablation", choices=sorted(ABLATIONS), help="switch one part of the method off (default full)")
@@ -163,7 +165,10 @@ def run(args) -> int:
             raise ValueError(f"{', '.join(CHOICE_FLAGS.values())} do not combine with --baseline (plain 3DGS as the "
                              "preset sets it)")
         ablation = args.ablation or "full"
-        cfg = config.with_ablation(cfg, ablation).replace(**settings)
+        cfg = config.with_ablation(cfg, ablation)
+        if args.iterations is not None and not args.config:  # a preset's schedule follows the run's length
+            cfg = config.with_iterations(cfg, args.iterations)
+        cfg = cfg.replace(**settings)
         auto = args.auto if args.auto is not None else not args.config
         if args.baseline:
             cfg = config.as_baseline(cfg)
