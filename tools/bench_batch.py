@@ -23,15 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_raster import machine_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the TrainConfig step counts divided by the batch size.
-STEP_FIELDS = ("iterations", "refine_start", "refine_stop", "refine_every", "reset_every", "sh_degree_interval")
-
-
 def batch_config(cfg, batch: int, photos: int):
-    """``cfg`` at ``batch`` photos a step, its step counts scaled to ``photos`` photos in all."""
-    scale = photos / cfg.train.iterations / batch
-    steps = {k: max(1, round(getattr(cfg.train, k) * scale)) for k in STEP_FIELDS}
-    return cfg.replace(**steps, batch_size=batch, log_every=0, eval_every=0, preview_every=0, checkpoint_every=0)
+    """``cfg`` at ``batch`` photos a step, its step counts scaled to ``photos`` photos in all
+    (``warpsky.config.with_iterations`` to ``photos / batch`` steps)."""
+    from warpsky.config import with_iterations
+
+    return with_iterations(cfg, max(1, round(photos / batch))).replace(
+        batch_size=batch, log_every=0, eval_every=0, preview_every=0, checkpoint_every=0)
 
 
 def run(scene: Path, cfg, device: str) -> dict:
