@@ -46,8 +46,9 @@ def to_warp(t: torch.Tensor, dtype=None, strided: bool = False):
     if n_inner and (t.dim() < n_inner or tuple(t.shape[-n_inner:]) != inner):
         raise ValueError(f"cannot view a tensor of shape {tuple(t.shape)} as Warp {_type_name(dtype, t)}: its last "
                          f"dimension(s) must be {inner}")
-    if not (strided and _warp_can_view(t, dtype)):
-        t = t.contiguous()
+    # detached: the descriptor keeps this alias alive, never the caller's tensor, which may be a
+    # custom Function's output (its grad_fn the node whose ctx holds the descriptor: a cycle)
+    t = t.detach() if strided and _warp_can_view(t, dtype) else t.detach().contiguous()
     nd = t.dim() - n_inner
     if nd == 0:  # one vector or matrix: an array of one
         shape, strides, nd = (1, 0, 0, 0), (scalar_bytes, 0, 0, 0), 1  # as Warp makes it (one element)
