@@ -23,6 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_raster import machine_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
 def batch_config(cfg, batch: int, photos: int):
     """``cfg`` at ``batch`` photos a step, its step counts scaled to ``photos`` photos in all
     (``warpsky.config.with_iterations`` to ``photos / batch`` steps)."""

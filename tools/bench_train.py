@@ -8,9 +8,9 @@ time goes; the table is appended to docs/benchmarks.md.
 gsplat (CUDA only) comes from its PyPI wheel, JIT-built at first use as tools/bench_gsplat.py says;
 nothing of it is committed. Its loop here is gsplat's usual plain 3DGS: the same initial Gaussians
 as warpsky's (sparse points, nearest-neighbour scales, SH degree 3 rising a band at a time), one
-Adam per parameter with 3DGS's rates (fused, as warpsky's), ``gsplat.DefaultStrategy`` with its defaults but the schedule
-of warpsky's runs (both the 3DGS schedule scaled to the run's length), and
-0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
+Adam per parameter with 3DGS's rates (fused, as warpsky's), ``gsplat.DefaultStrategy`` with its
+defaults but the schedule of warpsky's runs (both the 3DGS schedule scaled to the run's length),
+and 0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
 (``warpsky.losses.masked_dssim``: fused Warp kernels on CUDA, as gsplat's own trainer uses the
 fused-ssim package), so the comparison is of the rest of the step.
 
