@@ -93,9 +93,10 @@ class StageClock:
 
 
 def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
-    """Tables of ``steps`` calls of ``step()``: cProfile's functions by own time, then the torch
-    ops by host time and the device time per step (torch.profiler); on CUDA then one more call
-    with torch's sync debug mode on, which lists where that step waited for the device."""
+    """Tables of ``steps`` calls of ``step()``: cProfile's functions by own time and warpsky's by
+    cumulative time, then the torch ops by host time and the device time per step
+    (torch.profiler); on CUDA then one more call with torch's sync debug mode on, which lists
+    where that step waited for the device."""
     import cProfile
     import io
     import pstats
@@ -109,7 +110,9 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
         step()
     StageClock(device).sync()
     prof.disable()
-    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    stats = pstats.Stats(prof, stream=out)
+    stats.sort_stats("tottime").print_stats(top)
+    stats.sort_stats("cumulative").print_stats("warpsky", top)  # which of our functions hold the host time
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
     with profile(activities=activities) as tp:
         for _ in range(steps):
