@@ -177,3 +177,29 @@ def test_eval_without_the_building_colour_match_writes_its_own_report(tiny_run, 
         truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (v["width"], v["height"]))
         assert row["psnr"] == pytest.approx(psnr(pred, truth), rel=1e-6)
     assert off["psnr"] != main["psnr"]
+
+
+def test_eval_at_another_image_size(tiny_run, capsys):
+    """--max-side renders and scores at photos of that longer side, into its own report; at the
+    training size it gives the training-size report's values."""
+    own = evaluate_run(tiny_run, with_lpips=False)
+    assert own["max_side"] is None and max(own["image_size"]) == 32
+    same = evaluate_run(tiny_run, with_lpips=False, max_side=32)
+    assert [r["psnr"] for r in same["rows"]] == [r["psnr"] for r in own["rows"]]
+    assert cli.main(["eval", str(tiny_run), "--no-lpips", "--quiet", "--max-side", "48"]) == 0
+    assert "images of 48x36 px" in capsys.readouterr().out
+    at = json.loads((tiny_run / "eval_at48.json").read_text())
+    assert at["max_side"] == 48 and at["image_size"] == [48, 36] and (tiny_run / "eval_at48.md").is_file()
+    assert json.loads((tiny_run / "eval.json").read_text())["image_size"] == own["image_size"]  # the main report stays
+    run = open_run(tiny_run, max_side=48)
+    for row, i in zip(at["rows"], run.scene.indices("test")):
+        v = run.view(i)
+        assert (v["width"], v["height"]) == (48, 36) and row["size"] == [48, 36]
+        with torch.no_grad():
+            pred = run.model.render(v, run.model.view_appearance(v, colour_match=True))["image"].clamp(0, 1)
+        truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (48, 36))
+        assert row["psnr"] == pytest.approx(psnr(pred, truth), rel=1e-6)
+    full = evaluate_run(tiny_run, with_lpips=False, max_side=0)  # the generated photos' own size
+    assert full["image_size"] == [64, 48] and (tiny_run / "eval_full_size.json").is_file()
+    with pytest.raises(ValueError, match="max_side"):
+        open_run(tiny_run, max_side=-1)

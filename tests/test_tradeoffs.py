@@ -40,7 +40,7 @@ def test_table_rows_sorted_and_formatted():
     assert len(lines) == 2 + len(POINTS)
     # by scene, device, then iterations: fast before balanced
     assert lines[2] == ("| generated | fast | CPU A | 2026-12-13 19:00 | 200 | 64 | 3,000 | 60 | 62 | 19.33 | 0.802 "
-                        "| 10.5 |")
+                        "| - | 10.5 |")  # no common-size score in these points
     assert lines[3].split(" | ")[1:3] == ["balanced", "CPU A"] and "| 1,200 |" in lines[3]
     assert [row.split(" | ")[1] for row in lines[4:]] == ["fast", "quality"]
 
@@ -73,3 +73,23 @@ def test_device_name_of_the_cpu_names_its_cores():
     import os
 
     assert tradeoffs.device_name("cpu").endswith(f"({os.cpu_count()} cores)")
+
+
+def test_rescore_adds_the_common_size_score_where_the_run_exists(synth_scene, tmp_path):
+    from warpsky.config import preset
+    from warpsky.eval import evaluate_run
+    from warpsky.train.driver import train
+
+    run = tmp_path / "run"
+    train(synth_scene, run, preset("fast").replace(iterations=3, max_side=32), progress=False)
+    points = tmp_path / "p.jsonl"
+    kept = {**POINTS[0], "run": str(tmp_path / "gone")}
+    points.write_text("".join(json.dumps(p) + "\n" for p in [{**POINTS[1], "run": str(run)}, kept]))
+    assert tradeoffs.main(["--rescore", "--points", str(points), "--common-side", "48"]) == 0
+    scored, same = tradeoffs.read_points(points)
+    assert same == kept
+    expected = evaluate_run(run, with_lpips=False, max_side=48)
+    assert expected["image_size"] == [48, 36]
+    assert scored == {**POINTS[1], "run": str(run), "common_side": 48, "psnr_common": round(expected["psnr"], 3)}
+    row = tradeoffs.points_table([scored]).splitlines()[2]
+    assert f"| {scored['psnr_common']:.2f} (48 px) |" in row

@@ -4,12 +4,17 @@ Measuring (needs only warpsky's own dependencies; warpsky importable, installed 
 
     python tools/tradeoffs.py --synth DIR [--scene NAME=DIR ...] [--presets fast balanced quality]
                               [--device cpu|cuda:0] [--runs RUNS_DIR] [--points docs/tradeoffs-points.jsonl]
+                              [--common-side 128]
 
 Each (scene, preset) is trained with ``warpsky train SCENE --preset P --device D --no-auto`` (the command
 line's own code, in this process, after an untimed warm-up run that compiles the kernels) into
 RUNS_DIR/SCENE-PRESET-DEVICE (replaced if present), then scored by ``warpsky eval``'s code (PSNR,
 SSIM on the test split; on the generated scene against its clean truth; no LPIPS), and one JSON
-line per run is appended to the points file. ``--synth DIR`` is the generated scene
+line per run is appended to the points file. Each run is scored twice: at its own training size
+(``psnr``, ``ssim``) and at the common size ``--common-side`` (``psnr_common``: the photos' longer
+side in px, ``warpsky eval --max-side``), where a preset trained on smaller images is no longer
+scored against an easier target. ``--rescore`` adds the common-size score to the points whose run
+folders still exist and lack it. ``--synth DIR`` is the generated scene
 ``generated``; it is made first if DIR is missing, as ``warpsky synth -o DIR --photos 40 --size
 128 --points 3000`` makes it.
 
@@ -39,11 +44,13 @@ ROOT = Path(__file__).resolve().parents[1]
 MARK_START, MARK_END = "<!-- tradeoffs-points:start -->", "<!-- tradeoffs-points:end -->"
 #: the generated scene of docs/results.md (``warpsky synth`` options).
 SYNTH = {"photos": 40, "size": 128, "points": 3000}
+#: the longer side [px] at which every run is also scored: the largest of fast / balanced / quality.
+COMMON_SIDE = 128
 #: point fields in table order, with their column headings.
 COLUMNS = [("scene", "scene"), ("preset", "preset"), ("device_name", "device"), ("date", "date (UTC)"),
            ("iterations", "iterations"), ("max_side", "image (long side, px)"), ("gaussians", "Gaussians"),
            ("train_seconds", "train time (s)"), ("wall_seconds", "wall (s)"), ("psnr", "test PSNR (dB)"),
-           ("ssim", "test SSIM"), ("render_fps", "render FPS")]
+           ("ssim", "test SSIM"), ("psnr_common", "test PSNR at a common size (dB)"), ("render_fps", "render FPS")]
 
 
 def device_name(device: str) -> str:
@@ -86,10 +93,10 @@ def warm_up(scene_dir: Path, device: str, runs: Path) -> None:
     evaluate_run(run_dir, device, with_lpips=False)
 
 
-def measure(scene: str, scene_dir: Path, preset: str, device: str, runs: Path) -> dict:
+def measure(scene: str, scene_dir: Path, preset: str, device: str, runs: Path, common_side: int = COMMON_SIDE) -> dict:
     """Train ``preset`` on ``scene_dir`` through ``warpsky train`` and evaluate it through
     ``warpsky eval``'s code; return the point (times in seconds, PSNR in dB, SSIM in [0, 1],
-    render FPS at the training size)."""
+    render FPS at the training size, and the PSNR at ``common_side`` px: :func:`common_score`)."""
     from warpsky.cli import main as warpsky
     from warpsky.eval import evaluate_run
 
@@ -110,7 +117,29 @@ def measure(scene: str, scene_dir: Path, preset: str, device: str, runs: Path) -
             "iterations": report["step"], "max_side": config["train"]["max_side"], "gaussians": report["gaussians"],
             "train_seconds": round(report["train_seconds"], 1), "wall_seconds": round(wall, 1),
             "psnr": round(report["psnr"], 3), "ssim": round(report["ssim"], 4),
-            "render_fps": round(report["render_fps"], 2), "target": report["target"], "run": str(run_dir)}
+            "render_fps": round(report["render_fps"], 2), "target": report["target"], "run": str(run_dir),
+            **common_score(run_dir, device, common_side)}
+
+
+def common_score(run_dir: Path, device: str, side: int) -> dict:
+    """``common_side`` and ``psnr_common`` [dB]: the run's test PSNR with photos of longer side
+    ``side`` px (``warpsky eval --max-side``; never enlarged beyond the photos' own size)."""
+    from warpsky.eval import evaluate_run
+
+    report = evaluate_run(run_dir, device, with_lpips=False, max_side=side)
+    return {"common_side": side, "psnr_common": round(report["psnr"], 3)}
+
+
+def rescore(points: list[dict], device: str, side: int) -> list[dict]:
+    """``points`` with :func:`common_score` added where the run folder exists and the point has
+    no score at ``side`` px yet (the others unchanged)."""
+    out = []
+    for p in points:
+        if p.get("common_side") != side and Path(p["run"]).is_dir():
+            print(f"scoring {p['run']} at {side} px", flush=True)
+            p = {**p, **common_score(Path(p["run"]), device, side)}
+        out.append(p)
+    return out
 
 
 def read_points(path: Path) -> list[dict]:
@@ -129,10 +158,14 @@ def append_point(path: Path, point: dict) -> None:
 
 
 def _cell(key: str, value) -> str:
+    if value is None:
+        return "-"
     if key in ("train_seconds", "wall_seconds"):
         return f"{value:,.0f}"
     if key == "psnr":
         return f"{value:.2f}"
+    if key == "psnr_common":
+        return f"{value[0]:.2f} ({value[1]} px)"
     if key == "ssim":
         return f"{value:.3f}"
     if key == "render_fps":
@@ -142,11 +175,19 @@ def _cell(key: str, value) -> str:
     return str(value)
 
 
+def _value(point: dict, key: str):
+    """The value of ``key`` in the table: (PSNR, side) for the common-size score, None where a
+    point has no such field (points made before it existed)."""
+    if key == "psnr_common":
+        return (point["psnr_common"], point["common_side"]) if "psnr_common" in point else None
+    return point.get(key)
+
+
 def points_table(points: list[dict]) -> str:
     """A Markdown table of ``points`` (one row each, by scene, device, then iterations)."""
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for p in sorted(points, key=lambda p: (p["scene"], p["device_name"], p["iterations"], p["wall_seconds"])):
-        lines.append("| " + " | ".join(_cell(k, p[k]) for k, _ in COLUMNS) + " |")
+        lines.append("| " + " | ".join(_cell(k, _value(p, k)) for k, _ in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -221,6 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=Path, default=Path("tradeoff-runs"),
                     help="folder of the run folders (each replaced when measured again)")
     ap.add_argument("--points", type=Path, default=ROOT / "docs" / "tradeoffs-points.jsonl")
+    ap.add_argument("--common-side", type=int, default=COMMON_SIDE,
+                    help=f"longer side [px] at which every run is also scored (default {COMMON_SIDE})")
+    ap.add_argument("--rescore", action="store_true",
+                    help="score the points' existing run folders at --common-side instead of measuring")
     ap.add_argument("--plot", action="store_true", help="plot the points and rewrite the table instead of measuring")
     ap.add_argument("--image", type=Path, default=ROOT / "docs" / "images" / "tradeoffs.png")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "tradeoffs.md")
@@ -228,6 +273,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         write_report(read_points(args.points), args.image, args.doc)
         print(f"wrote {args.image} and the table in {args.doc}")
+        return 0
+    if args.rescore:
+        from warpsky.atomic import write_text
+
+        points = rescore(read_points(args.points), args.device, args.common_side)
+        write_text(args.points, "".join(json.dumps(p, sort_keys=True) + "\n" for p in points))
+        print(f"rewrote {args.points}")
         return 0
     from warpsky.config import PRESETS
 
@@ -241,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     warm_up(scenes[0][1], args.device, args.runs)
     for k, ((scene, scene_dir), preset) in enumerate((s, p) for s in scenes for p in args.presets):
         print(f"[{k + 1}/{len(scenes) * len(args.presets)}] {scene} / {preset} on {args.device}", flush=True)
-        point = measure(scene, scene_dir, preset, args.device, args.runs)
+        point = measure(scene, scene_dir, preset, args.device, args.runs, args.common_side)
         append_point(args.points, point)
         print(json.dumps(point), flush=True)
     return 0

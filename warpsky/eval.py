@@ -46,9 +46,9 @@ def target_image(view: dict, scene_root: str | os.PathLike, target: str) -> tupl
 def evaluate_views(model: SplatModel, views: Iterable[dict], scene_root: str | os.PathLike, half: bool = False,
                    target: str = "auto", lpips: Metric | None = None, colour_match: bool = True) -> list[dict]:
     """One row per view (:func:`warpsky.model.device_view`, on the model's device): ``name``,
-    ``psnr`` [dB], ``ssim``, ``lpips`` (None without the metric), ``target``,
-    ``render_seconds`` (rasterize + sky, the appearance given) and, for views with masks,
-    ``regions``: PSNR per region and after the oracle colour fit
+    ``size`` (the view's width, height [px]), ``psnr`` [dB], ``ssim``, ``lpips`` (None without
+    the metric), ``target``, ``render_seconds`` (rasterize + sky, the appearance given) and, for
+    views with masks, ``regions``: PSNR per region and after the oracle colour fit
     (:func:`warpsky.diagnostics.error_split`, on the scored pixels). ``colour_match`` False leaves
     out the building colour match (ModelConfig.building_colour_match: the Gaussians' colour fitted
     to the photo's seen static pixels); the sky colour match is part of training and stays."""
@@ -67,7 +67,7 @@ def evaluate_views(model: SplatModel, views: Iterable[dict], scene_root: str | o
         scored = slice(w // 2, None) if half else slice(None)
         pred, ref = pred[:, scored], ref[:, scored]
         masks = {k: v[k][:, scored] for k in REGIONS if k in v}
-        rows.append({"name": v["name"], "psnr": psnr(pred, ref), "ssim": ssim(pred, ref),
+        rows.append({"name": v["name"], "size": [w, v["height"]], "psnr": psnr(pred, ref), "ssim": ssim(pred, ref),
                      "lpips": lpips(pred, ref) if lpips is not None else None, "target": kind,
                      "render_seconds": seconds, **({"regions": error_split(pred, ref, masks)} if masks else {})})
     return rows
@@ -77,7 +77,7 @@ def markdown_table(report: dict) -> str:
     """The per-photo rows and the mean of an eval report as a Markdown table."""
     fmt = lambda x, p: "n/a" if x is None else f"{x:.{p}f}"  # noqa: E731
     lines = [f"Run `{report['run']}`, step {report['step']}, {report['split']} split, {report['protocol']} protocol, "
-             f"target {report['target']}, "
+             f"target {report['target']}, images of {'x'.join(map(str, report['image_size']))} px (first photo), "
              f"building colour match {'on' if report.get('building_colour_match') else 'off'}, "
              f"{report['gaussians']} Gaussians, trained {report['train_seconds']:.0f} s, "
              f"render {report['render_fps']:.1f} FPS on {report['device']}.", "",
@@ -111,14 +111,18 @@ def region_table(report: dict) -> str:
 
 
 def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = False, target: str = "auto",
-                 with_lpips: bool = True, split: str = "test", progress: bool = False, colour_match: bool = True) -> dict:
+                 with_lpips: bool = True, split: str = "test", progress: bool = False, colour_match: bool = True,
+                 max_side: int | None = None) -> dict:
     """Evaluate the last checkpoint of ``run_dir`` on its ``split`` ("test", or "train" to see how
     well the training photos are fitted); write ``eval.json`` (``eval_half.json`` for the NeRF-W
     protocol, ``eval_train*.json`` for the training split) and the Markdown table beside it;
     return the report. ``progress``: a progress bar over the photos (on stderr). ``colour_match``
     False: without the building colour match (:func:`evaluate_views`), written to
-    ``eval*_no_colour_match.json`` so that the main report stays."""
-    run = open_run(run_dir, device)
+    ``eval*_no_colour_match.json`` so that the main report stays. ``max_side`` [px]: render and
+    score at photos of that longer side instead of the training size (0: full size;
+    :func:`warpsky.model.open_run`), written to ``eval*_at{max_side}.json`` (``eval*_full_size.json``); the report's ``image_size`` is (width, height) of the
+    first photo (the whole photo, whichever protocol)."""
+    run = open_run(run_dir, device, max_side)
     ids = run.scene.indices(split)
     if not ids:
         raise ValueError(f"the scene of {run.root} has no {split} photos to evaluate")
@@ -131,11 +135,13 @@ def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = F
         "run": str(run.root), "step": run.step, "split": split, "protocol": "nerfw-half" if half else "full",
         "target": rows[0]["target"], **summarize(rows), "lpips_note": note,
         "train_seconds": run.train_seconds, "render_fps": len(rows) / sum(r["render_seconds"] for r in rows),
-        "gaussians": model.num_gaussians, "device": str(model.device),
+        "gaussians": model.num_gaussians, "device": str(model.device), "max_side": max_side,
+        "image_size": rows[0]["size"],
         "baseline": run.cfg.train.baseline, "building_colour_match": colour_match and model.models_appearance
         and model.networks.config.building_colour_match, "rows": rows,
     }
     stem = "eval" + ("_train" if split == "train" else "") + ("_half" if half else "") + ("" if colour_match else "_no_colour_match")
+    stem += "" if max_side is None else f"_at{max_side}" if max_side else "_full_size"
     for name, text in ((f"{stem}.json", json.dumps(report, indent=2) + "\n"), (f"{stem}.md", markdown_table(report))):
         with atomic_target(run.root / name) as tmp:
             Path(tmp).write_text(text)

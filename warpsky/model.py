@@ -322,7 +322,7 @@ def scene_near_plane(scene: Scene) -> float:
 @dataclass
 class TrainedRun:
     """A run folder opened for inference: its folder ``root``, configuration ``cfg``, ``scene``
-    (at the training image size), ``model`` and the checkpoint's ``step`` and ``train_seconds``."""
+    (at the training image size, unless opened at another), ``model`` and the checkpoint's ``step`` and ``train_seconds``."""
 
     root: Path
     cfg: RunConfig
@@ -347,12 +347,17 @@ def _model_from_checkpoint(state: dict, cfg: RunConfig, scene_of, device: str | 
     return SplatModel.from_state(model, None if cfg.train.baseline else cfg.model, device)
 
 
-def open_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu") -> TrainedRun:
+def open_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu", max_side: int | None = None) -> TrainedRun:
     """The run in ``run_dir`` with its scene and the model of its last checkpoint, on ``device``
-    (RunFolderError / SceneError naming the file or folder at fault)."""
+    (RunFolderError / SceneError naming the file or folder at fault). The scene's photos come at
+    the training size, or with ``max_side`` [px] at that longer side (0: full size; box-filtered as
+    for training, never enlarged, intrinsics scaled with them): a common size at which to score runs
+    trained at different sizes."""
     run = RunDir(run_dir)
     meta, cfg = run.read_config()
-    scene = open_scene(meta["scene"], cfg, run.root / "undistorted")
+    at = cfg if max_side is None else dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_side=max_side,
+                                                                                        downscale=1))
+    scene = open_scene(meta["scene"], at, run.root / "undistorted")
     state = load_checkpoint(run.checkpoint_path, cfg)
     model = _model_from_checkpoint(state, cfg, lambda: scene, device)
     return TrainedRun(run.root, cfg, scene, model, int(state["step"]), float(state["train_seconds"]))

@@ -23,6 +23,10 @@ def register(subparsers) -> None:
     p.add_argument("--no-colour-match", action="store_true",
                    help="without the building colour match (the Gaussians' colour fitted to each test photo's static "
                         "pixels, on by default); writes eval*_no_colour_match.json beside the main report")
+    p.add_argument("--max-side", type=int, default=None, metavar="PX",
+                   help="render and score at photos of this longer side [px] instead of the training size (a common "
+                        "size for runs trained at different sizes; 0: full size; photos are never enlarged); writes "
+                        "eval*_atPX.json (eval*_full_size.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -31,6 +35,6 @@ def run(args) -> int:
     from warpsky.eval import evaluate_run, markdown_table
 
     report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips,
-                          split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match)
+                          split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match, max_side=args.max_side)
     print(markdown_table(report), end="")
     return 0
