@@ -81,8 +81,8 @@ def test_behind_camera_and_near_plane(device, z, visible):
     if visible:
         assert alpha[4, 4, 0].item() == pytest.approx(0.7, rel=1e-4)
     else:
-        assert float(alpha.abs().max()) == 0.0
-        assert float((rgb - s.background).abs().max()) == 0.0
+        assert float(alpha.detach().abs().max()) == 0.0
+        assert float((rgb - s.background).detach().abs().max()) == 0.0
     grads = backward_finite(s, rgb, alpha, meta)
     if not visible:
         assert float(grads["means"].abs().max()) == 0.0 and float(grads["opacities"].abs().max()) == 0.0
