@@ -57,7 +57,8 @@ def test_marked_section_replaced_and_the_rest_kept():
 def test_plot_mode_writes_png_and_table(tmp_path):
     pytest.importorskip("matplotlib", reason="the plot needs the optional matplotlib (warpsky[plot])")
     points, image, doc = tmp_path / "p.jsonl", tmp_path / "img" / "t.png", tmp_path / "t.md"
-    points.write_text("".join(json.dumps(p) + "\n" for p in POINTS))
+    scored = [{**p, "common_side": 128, "psnr_common": p["psnr"] - 1.0} for p in POINTS[:2]]
+    points.write_text("".join(json.dumps(p) + "\n" for p in scored + POINTS[2:]))
     doc.write_text(f"intro\n{tradeoffs.MARK_START}\n{tradeoffs.MARK_END}\n")
     assert tradeoffs.main(["--plot", "--points", str(points), "--image", str(image), "--doc", str(doc)]) == 0
     text = doc.read_text()

@@ -201,7 +201,8 @@ def replace_marked(text: str, body: str) -> str:
 
 def plot(points: list[dict], image: Path) -> None:
     """Write ``image`` (PNG): wall time (s, log axis) against test PSNR (dB), one panel per scene,
-    one colour per device (its points joined in order of iterations), each point labelled with its preset."""
+    one colour per device (its points joined in order of iterations), each point labelled with its
+    preset; the common-size scores, where points have them, as hollow points on a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,9 +220,14 @@ def plot(points: list[dict], image: Path) -> None:
                         key=lambda p: (p["iterations"], p["wall_seconds"]))
             if not ps:
                 continue
-            ax.plot([p["wall_seconds"] for p in ps], [p["psnr"] for p in ps], "o-", color=colours[dev], label=dev)
+            ax.plot([p["wall_seconds"] for p in ps], [p["psnr"] for p in ps], "o-", color=colours[dev],
+                    label=f"{dev}, scored at the training size")
             for p in ps:
                 ax.annotate(p["preset"], (p["wall_seconds"], p["psnr"]), textcoords="offset points", xytext=(5, -10))
+            for side in sorted({p["common_side"] for p in ps if "psnr_common" in p}):
+                at = [p for p in ps if p.get("common_side") == side]
+                ax.plot([p["wall_seconds"] for p in at], [p["psnr_common"] for p in at], "o--", mfc="none",
+                        color=colours[dev], label=f"{dev}, scored at {side} px")
         ax.set_xscale("log")
         ax.set_title(scene)
         ax.set_xlabel("wall time of warpsky train (s)")
