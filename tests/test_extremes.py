@@ -90,7 +90,7 @@ def test_behind_camera_and_near_plane(device, z, visible):
 
 def test_opacity_zero_and_one(device):
     s, rgb, alpha, meta = render(on_axis(device, opacity=0.0))
-    assert meta["radii"][0].item() == 0 and float(alpha.max()) == 0.0
+    assert meta["radii"][0].item() == 0 and float(alpha.detach().max()) == 0.0
     backward_finite(s, rgb, alpha, meta)
     s, rgb, alpha, meta = render(on_axis(device, opacity=1.0, scale=0.2))
     assert alpha[4, 4, 0].item() == pytest.approx(0.999, abs=1e-6), "alpha is clamped at 0.999"
@@ -143,7 +143,8 @@ def test_zero_gaussians_give_the_background(device):
     empty = torch.zeros(0, 3, device=device)
     rgb, alpha, meta = warpsky.rasterize(empty, torch.zeros(0, 4, device=device), empty, torch.zeros(0, device=device),
                                          empty, torch.eye(4, device=device), torch.eye(3, device=device), 5, 7, background=bg)
-    assert torch.equal(rgb, bg) and float(alpha.abs().max()) == 0.0 and float(meta["depth"].abs().max()) == 0.0
+    assert torch.equal(rgb, bg) and float(alpha.detach().abs().max()) == 0.0
+    assert float(meta["depth"].detach().abs().max()) == 0.0
     cot = torch.rand_like(bg)
     (rgb * cot).sum().backward()
     assert torch.equal(bg.grad, cot)
