@@ -231,7 +231,7 @@ def test_photo_encoder_units_cannot_die():
     photo = torch.rand(2, 3, 24, 32, generator=g, requires_grad=True)
     mask = torch.ones(2, 1, 24, 32)
     out = enc(photo, mask)
-    assert float((out[0] - out[1]).abs().max()) > 1e-4
+    assert float((out[0] - out[1]).detach().abs().max()) > 1e-4
     out.sum().backward()
     assert float(photo.grad.abs().max()) > 0.0
 
