@@ -135,5 +135,5 @@ def test_dssim_loss_is_the_twins_on_every_device(device):
     xw = x.float().to(device).requires_grad_()
     got = masked_dssim(xw, y.float().to(device), mask.float().to(device))
     got.backward()
-    assert abs(float(got) - float(want)) < 1e-6
+    assert abs(float(got.detach()) - float(want.detach())) < 1e-6
     assert (xw.grad.cpu().double() - xt.grad).abs().max() < 1e-5 * xt.grad.abs().max()
