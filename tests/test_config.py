@@ -97,6 +97,7 @@ def test_each_ablation_changes_exactly_its_switch():
         "no_tv": {("loss", "tv"): False},
         "with_mutual_distillation": {("loss", "mutual_distillation"): True},
         "no_pseudo_masks": {("loss", "pseudo_masks"): False},
+        "no_sky_level": {("loss", "lambda_sky_level"): 0.0},
     }
     assert set(ABLATIONS) == set(expected)
     base = preset("fast")

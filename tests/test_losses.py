@@ -98,6 +98,28 @@ def test_sky_aware_loss_opaque_static_term():
     assert "opaque" not in off
 
 
+def test_sky_aware_loss_sky_level_term():
+    """The appearance's sky level error enters the total with lambda_sky_level; weight 0 or no
+    error (no sky colour match) leaves the term out."""
+    from warpsky.config import LossConfig
+
+    pred = target = torch.zeros(2, 2, 3)
+    alpha = torch.full((2, 2, 1), 0.5)
+    sky = torch.tensor([[1.0, 0.0], [0.0, 0.0]])
+    transient = torch.zeros(2, 2)
+    l = torch.zeros(1, 4)
+    level = torch.tensor([0.3])
+    cfg = LossConfig(lambda_sky_level=0.25)
+    without = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, cfg)
+    on = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, cfg, sky_level=level)
+    assert "level" not in without and on["level"].item() == pytest.approx(0.3)
+    assert on["total"].item() == pytest.approx(without["total"].item() + 0.25 * 0.3, rel=1e-6)
+    off = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, LossConfig(lambda_sky_level=0.0), sky_level=level)
+    assert "level" not in off
+    with pytest.raises(ValueError, match="lambda_sky_level"):
+        LossConfig(lambda_sky_level=-1.0)
+
+
 def test_total_variation():
     const = torch.full((6, 2, 4, 4), 0.7)
     assert total_variation(const).item() == 0.0

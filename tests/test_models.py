@@ -252,6 +252,37 @@ def test_sky_gain_is_the_ratio_of_masked_means_shrunk_and_clamped():
     assert torch.equal(huge, torch.full((1, 3), GAIN_RANGE[1]))
 
 
+def test_sky_level_error_is_the_squared_log_gain_before_shrink_and_clamp():
+    from warpsky.models import GAIN_HALF_PIXELS, sky_level_error
+
+    h, w = 16, 16
+    predicted = torch.full((1, h, w, 3), 0.4, dtype=torch.float64)
+    photo = predicted * torch.tensor([2.0, 1.0, 0.5], dtype=torch.float64)
+    mask = torch.zeros(1, h, w, dtype=torch.float64)
+    mask[:, :8] = 1  # 128 sky pixels
+    photo[:, 8:] = 0.9  # pixels outside the mask do not count
+    trust = 128 / (128 + GAIN_HALF_PIXELS)
+    want = trust * (2 * math.log(2.0) ** 2) / 3
+    assert sky_level_error(photo, predicted, mask).item() == pytest.approx(want, rel=1e-12)
+    assert sky_level_error(photo, photo, mask).item() == 0.0
+    assert sky_level_error(photo, predicted, torch.zeros_like(mask)).item() == 0.0
+    # a black sky (the saturated sigmoid) gives a large, finite error and a finite gradient
+    black = torch.zeros_like(predicted, requires_grad=True)
+    err = sky_level_error(photo, black, mask)
+    err.backward()
+    assert math.isfinite(err.item()) and err.item() > 10 and torch.isfinite(black.grad).all()
+
+
+def test_sky_level_error_gradient_matches_finite_differences():
+    from warpsky.models import sky_level_error
+
+    g = torch.Generator().manual_seed(3)
+    photo = torch.rand(2, 5, 6, 3, generator=g, dtype=torch.float64) * 0.8 + 0.1
+    predicted = (torch.rand(2, 5, 6, 3, generator=g, dtype=torch.float64) * 0.8 + 0.1).requires_grad_(True)
+    mask = (torch.rand(2, 5, 6, generator=g) > 0.4).to(torch.float64)
+    assert torch.autograd.gradcheck(lambda p: sky_level_error(photo, p, mask), (predicted,))
+
+
 def camera_rays(h, w):
     from warpsky.models import pixel_ray_directions
 
@@ -277,8 +308,13 @@ def test_sky_colour_match_gives_the_photos_sky_mean_along_its_rays():
     # the gain is applied to the cubemap itself, which the fine sky encoder reads
     torch.testing.assert_close(matched.sky_cubemap, plain.sky_cubemap * matched.sky_gain[:, None, :, None, None])
     assert not torch.allclose(matched.l_sf, plain.l_sf)
+    # the level error is that of the raw sky along the rays, in the autograd graph of the sky MLP
+    from warpsky.models import sky_level_error
+    raw = m.sky_colors(rays[0], plain)[None]
+    torch.testing.assert_close(matched.sky_level, sky_level_error(photo.permute(0, 2, 3, 1), raw, sky[:, 0]))
+    assert plain.sky_level is None and matched.sky_level.requires_grad
     off = small(sky_colour_match=False)(photo, sky, static, sky_rays=rays)
-    assert off.sky_gain is None and torch.equal(off.sky_cubemap, plain.sky_cubemap)
+    assert off.sky_gain is None and off.sky_level is None and torch.equal(off.sky_cubemap, plain.sky_cubemap)
     with pytest.raises(ValueError, match="sky_rays must be"):
         m(photo, sky, static, sky_rays=rays[:, :5])
 

@@ -129,6 +129,12 @@ class LossConfig:
     """lambda4: seamless total variation of T_sky."""
     lambda_md: float = 0.1
     """lambda5: mutual distillation L1(l_s, l_b), when ``mutual_distillation`` is on."""
+    lambda_sky_level: float = 0.1
+    """Past the paper: weight of the neural sky's level error (warpsky.models.sky_level_error:
+    (log of the sky colour match's gain)^2, before the gain) on training photos. The gain
+    colours the sky in the photometric terms, so without this term nothing holds the sky MLP's
+    own level and it can drift into the sigmoid's saturation (docs/results.md, 2026-12-20).
+    0: off (ablation ``no_sky_level``); without the sky colour match there is no such term."""
     ssim_window: int = 11
     """Gaussian SSIM window (sigma 1.5), odd."""
     opacity_eps: float = 1e-6
@@ -153,7 +159,8 @@ class LossConfig:
     included); sky and building masks still feed the encoders and L_o."""
 
     def __post_init__(self):
-        for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_opaque", "lambda_tv", "lambda_md"):
+        for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_opaque", "lambda_tv", "lambda_md",
+                     "lambda_sky_level"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LossConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.ssim_window < 1 or self.ssim_window % 2 == 0:
@@ -457,6 +464,7 @@ ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
     "no_tv": {"loss": {"tv": False}},
     "with_mutual_distillation": {"loss": {"mutual_distillation": True}},
     "no_pseudo_masks": {"loss": {"pseudo_masks": False}},
+    "no_sky_level": {"loss": {"lambda_sky_level": 0.0}},
 }
 
 

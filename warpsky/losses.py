@@ -130,6 +130,7 @@ def sky_aware_loss(
     config: LossConfig | None = None,
     *,
     sky_module: bool = True,
+    sky_level: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """All terms and ``"total"`` = lambda1 L1 + lambda2 (1 - SSIM) + lambda3 L_o (+ lambda_opaque
     times its static half, ``LossConfig.opaque_static``) + lambda4 TV + lambda5 L_md for one
@@ -138,6 +139,8 @@ def sky_aware_loss(
     ``transient_mask`` marks pixels to ignore (people, cars: neither sky nor static); ``alpha`` is
     the accumulated Gaussian opacity [H, W, 1]; ``implicit_cubemap`` is T_sky [6, C, L, L], None
     without one (then no TV). ``sky_module=False`` (Gaussians model the sky) drops L_o.
+    ``sky_level`` [B]: the appearance's sky level error (``Appearance.sky_level``; None without
+    the sky colour match), its mean weighted by ``lambda_sky_level`` (term ``level``).
     Switched-off terms are absent from the dict. The inputs that only switched-off terms read may
     be None (the plain baseline has no masks and no embeddings).
     """
@@ -155,6 +158,9 @@ def sky_aware_loss(
     if cfg.tv and implicit_cubemap is not None:
         terms["tv"] = total_variation(implicit_cubemap)
         weights["tv"] = cfg.lambda_tv
+    if sky_level is not None and cfg.lambda_sky_level > 0:
+        terms["level"] = sky_level.mean()
+        weights["level"] = cfg.lambda_sky_level
     if cfg.mutual_distillation:
         terms["md"] = mutual_distillation(l_s, l_b)
         weights["md"] = cfg.lambda_md

@@ -31,6 +31,7 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -60,6 +61,7 @@ __all__ = [
     "positional_encoding",
     "colour_fit",
     "sky_gain",
+    "sky_level_error",
 ]
 
 #: sky pixels at which the matched gain counts half (fewer: it shrinks towards 1)...
@@ -84,6 +86,26 @@ def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tenso
         ratio = (photo * w).sum(dim=(1, 2)) / (predicted.float() * w).sum(dim=(1, 2)).clamp_min(1e-6)
         trust = n / (n + GAIN_HALF_PIXELS)
         return (1.0 + trust * (ratio - 1.0)).clamp(*GAIN_RANGE)
+
+
+def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
+    """[B] how far the neural sky's own level is from the photo's, differentiable in ``predicted``:
+    the mean over the channels of log(photo mean / predicted mean)^2 over the pixels of
+    ``sky_mask`` [B, H, W] (``photo``, ``predicted`` [B, H, W, 3] as in :func:`sky_gain`), that is
+    (log gain)^2 before the gain's shrink and clamp, weighted by the same trust n / (n +
+    GAIN_HALF_PIXELS) (0 without sky pixels). Means are floored at 1e-4 (a black sky gives a
+    large but finite error).
+
+    Training adds it to the loss (``LossConfig.lambda_sky_level``): the gain takes the level
+    away from the photometric loss, so without this term nothing holds the neural sky's level,
+    and on the statue it drifted to the sigmoid's saturation (a flat white sky that the gain
+    coloured, then black, where the gain's clamp at 8 lost the sky; docs/results.md)."""
+    w = sky_mask.to(photo.dtype)[..., None]
+    n = w.sum(dim=(1, 2))  # [B, 1]
+    photo_mean = (photo * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
+    predicted_mean = (predicted.to(photo.dtype) * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
+    log_ratio = photo_mean.clamp_min(1e-4).log() - predicted_mean.clamp_min(1e-4).log()  # [B, 3]
+    return (n / (n + GAIN_HALF_PIXELS))[:, 0] * log_ratio.square().mean(dim=1)
 
 
 @torch.no_grad()
@@ -128,6 +150,9 @@ class Appearance:
     background: torch.Tensor | None = None
     sky_gain: torch.Tensor | None = None
     """[B, 3] the sky colour match's gain already applied to ``sky_cubemap`` (None: none)."""
+    sky_level: torch.Tensor | None = None
+    """[B] the neural sky's level error before that gain (:func:`sky_level_error`, in the
+    autograd graph; None without the match): a training loss term."""
     colour_gain: torch.Tensor | None = None
     """[B, 3] gain of the Gaussians' colour from the building colour match (None: none)..."""
     colour_offset: torch.Tensor | None = None
@@ -226,7 +251,9 @@ class SkyAwareModel(nn.Module):
         raw = self.sky(l_s)
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
                                                 validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
-        return self._compose(l_s, l_b, raw, sky_gain(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0]))
+        seen = photo.permute(0, 2, 3, 1)
+        app = self._compose(l_s, l_b, raw, sky_gain(seen, predicted, sky_mask[:, 0]))
+        return dataclasses.replace(app, sky_level=sky_level_error(seen, predicted, sky_mask[:, 0]))
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""

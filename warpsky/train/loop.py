@@ -188,6 +188,7 @@ class Trainer:
                 out["image"], v["image"], out["alpha"], v.get("transient"), v.get("sky"),
                 app.l_s if app is not None else None, app.l_b if app is not None else None,
                 model.networks.sky.implicit if model.has_sky else None, self.cfg.loss, sky_module=model.has_sky,
+                sky_level=app.sky_level if app is not None else None,
             )
             info = out["meta"]
             info.update(width=v["width"], height=v["height"], n_cameras=t.batch_size)
