@@ -65,9 +65,17 @@ def test_plot_mode_writes_png_and_table(tmp_path):
     assert text.startswith(f"intro\n{tradeoffs.MARK_START}\n| scene |")
     assert sum(line.startswith("|") for line in text.splitlines()) == 2 + len(POINTS)  # header, rule, rows
     pixels = np.asarray(Image.open(image).convert("RGB"))
-    assert pixels.shape == (400, 1000, 3)  # two panels (two scenes), 10 x 4 inches at 100 dpi
+    assert pixels.shape == (420, 1100, 3)  # two panels (two scenes), 11 x 4.2 inches at 100 dpi
     assert (pixels.std(axis=(0, 1)) > 10).all()  # drawn on, not a blank canvas
     assert sorted(q.name for q in image.parent.iterdir()) == ["t.png"]
+
+
+def test_series_is_device_and_day_and_the_table_puts_later_days_first():
+    a = _point("statue", "fast", "cpu A", 10.0, 20.0)
+    b = {**_point("statue", "fast", "cpu A", 12.0, 21.0), "date": "2026-12-20 09:00"}
+    assert tradeoffs.series(a) == "cpu A, 2026-12-13" and tradeoffs.series(b) == "cpu A, 2026-12-20"
+    rows = tradeoffs.points_table([a, b]).splitlines()[2:]
+    assert "2026-12-20" in rows[0] and "2026-12-13" in rows[1]
 
 
 def test_device_name_of_the_cpu_names_its_cores():

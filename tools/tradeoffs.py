@@ -183,10 +183,17 @@ def _value(point: dict, key: str):
     return point.get(key)
 
 
+def _newest_first(date: str) -> tuple[int, ...]:
+    """A sort key that puts later days ("YYYY-MM-DD ...") first."""
+    return tuple(-int(x) for x in date[:10].split("-"))
+
+
 def points_table(points: list[dict]) -> str:
-    """A Markdown table of ``points`` (one row each, by scene, device, then iterations)."""
+    """A Markdown table of ``points`` (one row each, by scene, device, day (newest first), then
+    iterations)."""
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    for p in sorted(points, key=lambda p: (p["scene"], p["device_name"], p["iterations"], p["wall_seconds"])):
+    for p in sorted(points, key=lambda p: (p["scene"], p["device_name"], _newest_first(p["date"]), p["iterations"],
+                                           p["wall_seconds"])):
         lines.append("| " + " | ".join(_cell(k, _value(p, k)) for k, _ in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
@@ -199,10 +206,17 @@ def replace_marked(text: str, body: str) -> str:
     return text[: start + len(MARK_START)] + "\n" + body + text[end:]
 
 
+def series(point: dict) -> str:
+    """The measurement a point belongs to: its device and the day it was measured (the points
+    of one tool run on one machine)."""
+    return f"{point['device_name']}, {point['date'][:10]}"
+
+
 def plot(points: list[dict], image: Path) -> None:
     """Write ``image`` (PNG): wall time (s, log axis) against test PSNR (dB), one panel per scene,
-    one colour per device (its points joined in order of iterations), each point labelled with its
-    preset; the common-size scores, where points have them, as hollow points on a dashed line."""
+    one colour per :func:`series` (device and day; its points joined in order of iterations), each
+    point labelled with its preset; the common-size scores, where points have them, as hollow
+    points on a dashed line. One legend below the panels."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -211,30 +225,34 @@ def plot(points: list[dict], image: Path) -> None:
     from warpsky.atomic import atomic_target
 
     scenes = sorted({p["scene"] for p in points})
-    devices = sorted({p["device_name"] for p in points})
-    colours = dict(zip(devices, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4), squeeze=False)
+    names = sorted({series(p) for p in points}, key=lambda n: (n.rsplit(", ", 1)[1], n), reverse=True)
+    colours = dict(zip(names, plt.rcParams["axes.prop_cycle"].by_key()["color"] * (len(names) // 10 + 1)))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.2), squeeze=False)
+    legend = {}
     for ax, scene in zip(axes[0], scenes):
-        for dev in devices:
-            ps = sorted((p for p in points if p["scene"] == scene and p["device_name"] == dev),
+        for name in names:
+            ps = sorted((p for p in points if p["scene"] == scene and series(p) == name),
                         key=lambda p: (p["iterations"], p["wall_seconds"]))
             if not ps:
                 continue
-            ax.plot([p["wall_seconds"] for p in ps], [p["psnr"] for p in ps], "o-", color=colours[dev],
-                    label=f"{dev}, scored at the training size")
+            line, = ax.plot([p["wall_seconds"] for p in ps], [p["psnr"] for p in ps], "o-", color=colours[name])
+            legend.setdefault(f"{name}, scored at the training size", line)
             for p in ps:
-                ax.annotate(p["preset"], (p["wall_seconds"], p["psnr"]), textcoords="offset points", xytext=(5, -10))
+                ax.annotate(p["preset"], (p["wall_seconds"], p["psnr"]), textcoords="offset points", xytext=(5, -10),
+                            fontsize="small", color=colours[name])
             for side in sorted({p["common_side"] for p in ps if "psnr_common" in p}):
                 at = [p for p in ps if p.get("common_side") == side]
-                ax.plot([p["wall_seconds"] for p in at], [p["psnr_common"] for p in at], "o--", mfc="none",
-                        color=colours[dev], label=f"{dev}, scored at {side} px")
+                line, = ax.plot([p["wall_seconds"] for p in at], [p["psnr_common"] for p in at], "o--", mfc="none",
+                                color=colours[name])
+                legend.setdefault(f"{name}, scored at {side} px", line)
         ax.set_xscale("log")
         ax.set_title(scene)
         ax.set_xlabel("wall time of warpsky train (s)")
         ax.set_ylabel("test PSNR (dB)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize="small")
-    fig.tight_layout()
+    rows = (len(legend) + 1) // 2
+    fig.legend(list(legend.values()), list(legend), loc="lower center", ncol=2, fontsize="small")
+    fig.tight_layout(rect=(0, 0.05 + 0.055 * rows, 1, 1))
     image.parent.mkdir(parents=True, exist_ok=True)
     with atomic_target(image) as tmp:
         fig.savefig(tmp, dpi=100)
