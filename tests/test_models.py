@@ -273,6 +273,26 @@ def test_sky_level_error_is_the_squared_log_gain_before_shrink_and_clamp():
     assert math.isfinite(err.item()) and err.item() > 10 and torch.isfinite(black.grad).all()
 
 
+def test_sky_level_error_pulls_a_collapsed_sky_back_up():
+    """The collapse seen on the statue: the sky MLP's sigmoid saturated at 0 (texels of 1e-5 to
+    1e-10). The photometric terms see the gained sky, whose gain is clamped, and pass no useful
+    gradient there; the level error's gradient on the sigmoid's input must still raise the sky."""
+    from warpsky.models import LEVEL_FLOOR, sky_level_error
+
+    h, w = 8, 8
+    photo = torch.full((1, h, w, 3), 0.5, dtype=torch.float64)
+    mask = torch.ones(1, h, w, dtype=torch.float64)
+    for logit in (-10.0, -20.0):  # sky values 4.5e-5 and 2e-9, below LEVEL_FLOOR
+        x = torch.full((1, h, w, 3), logit, dtype=torch.float64, requires_grad=True)
+        sky = torch.sigmoid(x)
+        assert float(sky.detach().max()) < LEVEL_FLOOR
+        sky_level_error(photo, sky, mask).backward()
+        assert (x.grad < 0).all(), logit  # descent raises the logit: the sky brightens
+    # above the floor the error is exactly the squared log ratio
+    torch.testing.assert_close(sky_level_error(photo, photo * 0 + 2 * LEVEL_FLOOR, mask),
+                               torch.tensor([64 / (64 + 64) * math.log(0.5 / (2 * LEVEL_FLOOR)) ** 2], dtype=torch.float64))
+
+
 def test_sky_level_error_gradient_matches_finite_differences():
     from warpsky.models import sky_level_error
 

@@ -32,6 +32,7 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import torch
@@ -68,6 +69,8 @@ __all__ = [
 GAIN_HALF_PIXELS = 64.0
 #: ...and the range it is clamped to.
 GAIN_RANGE = (0.125, 8.0)
+#: mean sky colour below which :func:`sky_level_error`'s log turns linear.
+LEVEL_FLOOR = 1e-4
 #: weight of the building colour fit's pull towards gain 1 and offset 0 (about that of 4
 #: static pixels of mid grey), and the ranges of its gain and offset.
 FIT_RIDGE = 1.0
@@ -93,8 +96,9 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     the mean over the channels of log(photo mean / predicted mean)^2 over the pixels of
     ``sky_mask`` [B, H, W] (``photo``, ``predicted`` [B, H, W, 3] as in :func:`sky_gain`), that is
     (log gain)^2 before the gain's shrink and clamp, weighted by the same trust n / (n +
-    GAIN_HALF_PIXELS) (0 without sky pixels). Means are floored at 1e-4 (a black sky gives a
-    large but finite error).
+    GAIN_HALF_PIXELS) (0 without sky pixels). Below LEVEL_FLOOR the log of a mean continues as its
+    tangent there, so that a black sky gives a large but finite error whose gradient still pulls
+    the sky up (a clamp would give it none: the collapsed sky below had texels of 1e-5 to 1e-10).
 
     Training adds it to the loss (``LossConfig.lambda_sky_level``): the gain takes the level
     away from the photometric loss, so without this term nothing holds the neural sky's level,
@@ -104,8 +108,13 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     n = w.sum(dim=(1, 2))  # [B, 1]
     photo_mean = (photo * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
     predicted_mean = (predicted.to(photo.dtype) * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
-    log_ratio = photo_mean.clamp_min(1e-4).log() - predicted_mean.clamp_min(1e-4).log()  # [B, 3]
+    log_ratio = _floored_log(photo_mean) - _floored_log(predicted_mean)  # [B, 3]
     return (n / (n + GAIN_HALF_PIXELS))[:, 0] * log_ratio.square().mean(dim=1)
+
+
+def _floored_log(x: torch.Tensor) -> torch.Tensor:
+    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR)."""
+    return torch.where(x >= LEVEL_FLOOR, x.clamp_min(LEVEL_FLOOR).log(), math.log(LEVEL_FLOOR) + (x - LEVEL_FLOOR) / LEVEL_FLOOR)
 
 
 @torch.no_grad()
