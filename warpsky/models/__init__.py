@@ -78,17 +78,35 @@ FIT_GAIN_RANGE = (0.25, 4.0)
 FIT_OFFSET_RANGE = (-0.5, 0.5)
 
 
+def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
+              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(photo's sum [B, 3], predicted's sum [B, 3], pixel count n [B, 1]) over the pixels of
+    ``sky_mask`` [B, H, W], shared by :func:`sky_gain` and :func:`sky_level_error`; in the
+    autograd graph of ``predicted``."""
+    w = sky_mask.to(photo.dtype)[..., None]
+    return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
+
+
+def _gain_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """:func:`sky_gain` from :func:`_sky_sums`."""
+    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
+    trust = n / (n + GAIN_HALF_PIXELS)
+    return (1.0 + trust * (ratio - 1.0)).clamp(*GAIN_RANGE)
+
+
+def _level_error_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """:func:`sky_level_error` from :func:`_sky_sums`."""
+    log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
+    return (n / (n + GAIN_HALF_PIXELS))[:, 0] * log_ratio.square().mean(dim=1)
+
+
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
     """Per-channel gain [B, 3] that makes the mean of ``predicted`` [B, H, W, 3] (the sky along
     the photo's pixel rays) over the pixels of ``sky_mask`` [B, H, W] equal to that of ``photo``
     [B, H, W, 3]: the ratio of the two sums, shrunk towards 1 as n / (n + GAIN_HALF_PIXELS) for n
     sky pixels (1 when there are none) and clamped to GAIN_RANGE. No gradient flows through it."""
     with torch.no_grad():
-        w = sky_mask.to(photo.dtype)[..., None]
-        n = w.sum(dim=(1, 2))  # [B, 1]
-        ratio = (photo * w).sum(dim=(1, 2)) / (predicted.float() * w).sum(dim=(1, 2)).clamp_min(1e-6)
-        trust = n / (n + GAIN_HALF_PIXELS)
-        return (1.0 + trust * (ratio - 1.0)).clamp(*GAIN_RANGE)
+        return _gain_of(*_sky_sums(photo, predicted, sky_mask))
 
 
 def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -104,12 +122,7 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     away from the photometric loss, so without this term nothing holds the neural sky's level,
     and on the statue it drifted to the sigmoid's saturation (a flat white sky that the gain
     coloured, then black, where the gain's clamp at 8 lost the sky; docs/results.md)."""
-    w = sky_mask.to(photo.dtype)[..., None]
-    n = w.sum(dim=(1, 2))  # [B, 1]
-    photo_mean = (photo * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
-    predicted_mean = (predicted.to(photo.dtype) * w).sum(dim=(1, 2)) / n.clamp_min(1.0)
-    log_ratio = _floored_log(photo_mean) - _floored_log(predicted_mean)  # [B, 3]
-    return (n / (n + GAIN_HALF_PIXELS))[:, 0] * log_ratio.square().mean(dim=1)
+    return _level_error_of(*_sky_sums(photo, predicted, sky_mask))
 
 
 def _floored_log(x: torch.Tensor) -> torch.Tensor:
@@ -260,9 +273,9 @@ class SkyAwareModel(nn.Module):
         raw = self.sky(l_s)
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
                                                 validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
-        seen = photo.permute(0, 2, 3, 1)
-        app = self._compose(l_s, l_b, raw, sky_gain(seen, predicted, sky_mask[:, 0]))
-        return dataclasses.replace(app, sky_level=sky_level_error(seen, predicted, sky_mask[:, 0]))
+        photo_sum, predicted_sum, n = _sky_sums(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
+        app = self._compose(l_s, l_b, raw, _gain_of(photo_sum.detach(), predicted_sum.detach(), n))
+        return dataclasses.replace(app, sky_level=_level_error_of(photo_sum, predicted_sum, n))
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
