@@ -31,7 +31,6 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -251,14 +250,16 @@ class SkyAwareModel(nn.Module):
         return self._compose(l_s, l_b, cubemap, sky_gain if cubemap is not None else None)
 
     def _compose(self, l_s: torch.Tensor, l_b: torch.Tensor | None, cubemap: torch.Tensor | None,
-                 gain: torch.Tensor | None) -> Appearance:
+                 gain: torch.Tensor | None, sky_level: torch.Tensor | None = None) -> Appearance:
         """The Appearance of checked embeddings and sky cubemap [B, 6, 3, L, L] (None without a
-        sky module), the cubemap scaled by ``gain`` [B, 3] first when given."""
+        sky module), the cubemap scaled by ``gain`` [B, 3] first when given; ``sky_level`` [B]
+        as :attr:`Appearance.sky_level`."""
         if gain is not None:
             cubemap = cubemap * gain[:, None, :, None, None].to(cubemap.dtype)
         l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
         background = self.background(l_b, l_s.shape[0]) if self.background is not None else None
-        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=cubemap, background=background, sky_gain=gain)
+        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=cubemap, background=background, sky_gain=gain,
+                          sky_level=sky_level)
 
     def forward(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor,
                 sky_rays: torch.Tensor | None = None) -> Appearance:
@@ -274,8 +275,8 @@ class SkyAwareModel(nn.Module):
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
                                                 validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
         photo_sum, predicted_sum, n = _sky_sums(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
-        app = self._compose(l_s, l_b, raw, _gain_of(photo_sum.detach(), predicted_sum.detach(), n))
-        return dataclasses.replace(app, sky_level=_level_error_of(photo_sum, predicted_sum, n))
+        return self._compose(l_s, l_b, raw, _gain_of(photo_sum.detach(), predicted_sum.detach(), n),
+                             _level_error_of(photo_sum, predicted_sum, n))
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
