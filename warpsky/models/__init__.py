@@ -86,17 +86,21 @@ def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
     return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
 
 
+def _trust(n: torch.Tensor) -> torch.Tensor:
+    """How far a photo's n sky pixels [B, 1] are trusted: n / (n + GAIN_HALF_PIXELS), in [0, 1)."""
+    return n / (n + GAIN_HALF_PIXELS)
+
+
 def _gain_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     """:func:`sky_gain` from :func:`_sky_sums`."""
     ratio = photo_sum / predicted_sum.clamp_min(1e-6)
-    trust = n / (n + GAIN_HALF_PIXELS)
-    return (1.0 + trust * (ratio - 1.0)).clamp(*GAIN_RANGE)
+    return (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
 
 
 def _level_error_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     """:func:`sky_level_error` from :func:`_sky_sums`."""
     log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
-    return (n / (n + GAIN_HALF_PIXELS))[:, 0] * log_ratio.square().mean(dim=1)
+    return _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
