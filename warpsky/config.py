@@ -225,6 +225,10 @@ class TrainConfig:
     """Learning rate of the higher SH bands."""
     lr_features: float = 2.5e-3
     """Per-Gaussian features F (same rate as the SH DC term they sit beside)."""
+    lr_pose: float = 0.0
+    """Refines each training photo's camera pose (0: off, the scene's poses as given): a rigid
+    correction per photo (warpsky.camera_pose), rotation in radians and translation in scene
+    extents, one Adam at this rate. Test photos keep their poses."""
 
     # networks
     lr_model: float = 1e-3

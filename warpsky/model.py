@@ -7,7 +7,9 @@ place, :meth:`Baked.render`: over the appearance's sky cubemap, else over its le
 colour (no sky module), else over black (the plain 3DGS baseline, which has no networks).
 
 Cameras are dicts: ``viewmat`` [4,4] world-to-camera (OpenCV axes: x right, y down, z forward),
-``K`` [3,3] pinhole intrinsics in pixels, ``width``, ``height``; a *view* adds its photo
+``K`` [3,3] pinhole intrinsics in pixels, ``width``, ``height``, and optionally ``pose_delta`` [6], a
+differentiable correction of the pose (training-camera refinement: the camera is then
+``D @ viewmat``, :mod:`warpsky.camera_pose`); a *view* adds its photo
 ``image`` [H,W,3] in [0,1] and, for the sky-aware method, its masks ``sky``, ``static``,
 ``transient`` [H,W] float32 0/1 (:func:`device_view`). Images are the photos' own
 (sRGB-encoded 8-bit) values in [0,1].
@@ -37,6 +39,7 @@ import torch
 from torch import nn
 
 from warpsky.atomic import atomic_target
+from warpsky.camera_pose import corrected_scene, corrected_viewmat
 from warpsky.config import ModelConfig, RunConfig, dataclass_from_json
 from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
@@ -108,8 +111,12 @@ class Baked:
         ``generator``, training); ``absgrad`` as in rasterize. No input value checks (no host
         syncs): the cubemap is the sky MLP's or was checked where it was read."""
         w, h = int(camera["width"]), int(camera["height"])
+        means, quats, viewmat = self.means, self.quats, camera["viewmat"]
+        if "pose_delta" in camera:  # the scene moved so that the photo's camera sees it as the corrected one does
+            means, quats = corrected_scene(means, quats, viewmat, camera["pose_delta"])
+            viewmat = corrected_viewmat(viewmat, camera["pose_delta"])
         rgb, alpha, meta = rasterize(
-            self.means, self.quats, self.scales, self.opacities, self.sh, camera["viewmat"], camera["K"], w, h,
+            means, quats, self.scales, self.opacities, self.sh, camera["viewmat"], camera["K"], w, h,
             sh_degree=self.sh_degree, near_plane=self.near_plane, absgrad=absgrad, validate=False,
         )
         if not sky or (self.sky is None and self.background is None):
@@ -117,7 +124,7 @@ class Baked:
         elif self.sky is None:
             image = compose_sky(rgb, alpha, self.background.expand_as(rgb))
         else:
-            rays = pixel_ray_directions(camera["viewmat"], camera["K"], w, h, jitter=jitter, generator=generator)
+            rays = pixel_ray_directions(viewmat, camera["K"], w, h, jitter=jitter, generator=generator)
             behind = cubemap_lookup(rays.reshape(-1, 3).float(), self.sky.contiguous(), validate=False)
             image = compose_sky(rgb, alpha, behind.reshape(rgb.shape))
         return {"image": image, "rgb": rgb, "alpha": alpha, "meta": meta}

@@ -57,8 +57,8 @@ def held_out_and_fitted(trainer: Trainer, test_ids: list[int], train_ids: list[i
     that of the training views ``train_ids`` under the same protocol (appearance from the view's
     own photo), and ``gap`` = their PSNR difference [dB]: how much of the fit carries over to
     photos the model has not seen."""
-    def score(ids):
-        return summarize(evaluate_views(trainer.model, map(trainer.view, ids), trainer.scene.root))
+    def score(ids):  # training photos with their learnt pose corrections, when the run refines them
+        return summarize(evaluate_views(trainer.model, map(trainer.posed_view, ids), trainer.scene.root))
 
     held_out, fitted = score(test_ids), score(train_ids)
     return {"eval": held_out, "eval_train": fitted, "gap": fitted["psnr"] - held_out["psnr"]}

@@ -7,7 +7,8 @@ One step (:meth:`Trainer.train_step`):
    a process of a distributed run (:mod:`warpsky.train.distributed`) takes its share of them;
    for each of its photos:
 2. encode its appearance from the photo and its sky / static masks (l_s, l_b, l_sf, C_sky);
-3. render it (:meth:`SplatModel.render <warpsky.model.SplatModel.render>`): the appearance
+3. render it (:meth:`SplatModel.render <warpsky.model.SplatModel.render>`; with ``lr_pose`` > 0
+   under its camera's learnt correction, :meth:`Trainer.posed_view`): the appearance
    MLP's colour residual baked into the Gaussians' SH DC term, rasterized (no host syncs for
    input checks) with no background, composed with the sky looked up along jittered pixel rays
    (without a sky module: over the learned background colour,
@@ -15,8 +16,8 @@ One step (:meth:`Trainer.train_step`):
 4. losses (:func:`warpsky.losses.sky_aware_loss`) divided by the batch size, backward (the
    gradients add up to those of the batch mean);
 
-then (gradients and loss terms summed over the processes) one Adam step per parameter and one
-for the networks, then the density-control strategy with every photo's screen-space gradients.
+then (gradients and loss terms summed over the processes) one Adam step per parameter, one
+for the networks and one for the pose corrections (when refined), then the density-control strategy with every photo's screen-space gradients.
 
 The plain 3DGS baseline (``TrainConfig.baseline``) runs the same step with no networks: no
 appearance, no sky (black background) and no masks (every pixel supervises). Masks only
@@ -42,6 +43,7 @@ from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimize
 from .distributed import World
 from .guard import StepGuard, TrainingDiverged
 from .photos import PREFETCH, DrawOrder, PhotoStore
+from .poses import PoseRefiner
 from .seeding import derived_seed
 
 
@@ -63,6 +65,7 @@ class Trainer:
         self.share = world.share(t.batch_size)  # this process's slots of each step's batch
         self.lr_factor = batch_adam(t.batch_size)[0]
         self.train_ids = scene.indices("train")
+        self.pose_rows = {i: row for row, i in enumerate(self.train_ids)}  # view -> row of the pose corrections
         if not self.train_ids:
             raise SceneError(f"scene {scene.root} has no training photos")
         self.needs_masks = not t.baseline
@@ -86,6 +89,7 @@ class Trainer:
         self.model_optimizer = self._make_model_optimizer()
         #: each group's rate at step 0, which model_lrs decays (read before any step or checkpoint sets them)
         self.model_base_lrs = [g["lr"] for g in self.model_optimizer.param_groups] if self.model_optimizer else []
+        self.poses, self.pose_optimizer = self._make_poses()
         self.strategy = DefaultStrategy(scene_scale=self.extent, **{k: getattr(t, k) for k in STRATEGY_FIELDS})
         self.strategy_state = self.strategy.initialize_state(self.model.params)
         self.step = 0
@@ -125,6 +129,16 @@ class Trainer:
         return torch.optim.Adam(groups + ([{"params": background, "lr": lr_model}] if background else []),
                                 eps=1e-8 * eps_factor, betas=betas, fused=True)
 
+    def _make_poses(self) -> tuple[PoseRefiner | None, torch.optim.Adam | None]:
+        """The training photos' pose corrections and their Adam (None, None with lr_pose 0)."""
+        t = self.cfg.train
+        if t.lr_pose == 0:
+            return None, None
+        poses = PoseRefiner(len(self.train_ids), self.extent).to(self.device)
+        _, eps_factor, betas = batch_adam(t.batch_size)
+        return poses, torch.optim.Adam(poses.parameters(), lr=t.lr_pose * self.lr_factor, eps=1e-8 * eps_factor,
+                                       betas=betas, fused=True)
+
     def gaussian_lrs(self, step: int) -> dict[str, float]:
         """Learning rate of each Gaussian parameter at ``step`` (means decay, scaled by the extent),
         times sqrt(batch size) (:func:`~warpsky.train.gaussians.batch_adam`)."""
@@ -146,6 +160,15 @@ class Trainer:
         :func:`warpsky.model.device_view`: ``image`` [H,W,3]; ``sky``, ``static``, ``transient``
         [H,W] float32 0/1 when masks are used; ``viewmat``, ``K``, ``width``, ``height``, ``name``)."""
         return self.photos.view(i)
+
+    def posed_view(self, i: int) -> dict:
+        """:meth:`view` with, for a training photo of a run that refines poses (``lr_pose``), its
+        learnt correction as ``pose_delta`` [6] (:mod:`warpsky.camera_pose`; differentiable
+        unless under no_grad); test photos and other runs: :meth:`view` as it is."""
+        v = self.view(i)
+        if self.poses is None or i not in self.pose_rows:
+            return v
+        return {**v, "pose_delta": self.poses.correction(self.pose_rows[i])}  # a new dict: the cached one stays bare
 
     # ------------------------------------------------------------------ the step
 
@@ -178,7 +201,7 @@ class Trainer:
         slots = list(range(t.batch_size))[self.share]
         infos, sums, names = [], None, None
         for n, slot in enumerate(slots):
-            v = self.view(batch[slot])
+            v = self.posed_view(batch[slot])
             if n == 0:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
             app = model.view_appearance(v)
@@ -202,6 +225,8 @@ class Trainer:
         # the batch means on every process; then the same gradients everywhere
         self.world.all_reduce_sum(sums)
         named = list(model.named_parameters())
+        if self.poses is not None:
+            named.append(("pose_delta", self.poses.delta))
         self.world.all_reduce_grads([p for _, p in named])
         # the step's one read back: its loss terms and the guard's values together
         checked, probed = self.guard.probe(sums[names.index("total")], named)
@@ -217,7 +242,8 @@ class Trainer:
             if self.model_optimizer is not None:
                 for group, lr in zip(self.model_optimizer.param_groups, self.model_lrs(self.step)):
                     group["lr"] = lr
-            for opt in [*self.optimizers.values(), *([self.model_optimizer] if self.model_optimizer else [])]:
+            extra = [o for o in (self.model_optimizer, self.pose_optimizer) if o is not None]
+            for opt in [*self.optimizers.values(), *extra]:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
             counts = self.strategy.step_post_backward(model.params, self.optimizers, self.strategy_state, self.step,
@@ -248,6 +274,8 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "model_optimizer": self.model_optimizer.state_dict() if self.model_optimizer else None,
+            "poses": ({"delta": self.poses.delta.detach().clone(), "optimizer": self.pose_optimizer.state_dict()}
+                      if self.poses is not None else None),
             "strategy": self.strategy_state,
             "draws": self.draws.drawn,
             "rng": {"device": self.generator.get_state(), "torch": torch.get_rng_state()},
@@ -268,6 +296,10 @@ class Trainer:
             if len(saved["param_groups"]) == len(groups) - 1:  # from before the learned background: fresh moments
                 saved = {**saved, "param_groups": [*saved["param_groups"], groups[-1]]}
             self.model_optimizer.load_state_dict(saved)
+        if self.poses is not None and state.get("poses") is not None:  # else (older runs): the scene's poses
+            with torch.no_grad():
+                self.poses.delta.copy_(state["poses"]["delta"])
+            self.pose_optimizer.load_state_dict(state["poses"]["optimizer"])
         self.strategy_state = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in state["strategy"].items()}
         # checkpoints from before the epoch order kept a generator's state instead: they go on
         # with the epoch order from their number of draws
