@@ -7,7 +7,8 @@ import torch
 
 import warpsky
 from warpsky import reference
-from warpsky.camera_pose import corrected_scene, corrected_viewmat, quat_multiply, quat_to_rotmat
+from warpsky.camera_pose import corrected_scene, corrected_viewmat, quat_multiply
+from warpsky.strategy.ops import quat_to_rotmat
 
 from gaussian_scenes import random_scene
 
@@ -25,7 +26,7 @@ def scene64(**kwargs):
 
 def test_zero_correction_is_the_identity():
     s = scene64(n=7, seed=1)
-    means, quats = corrected_scene(s.means, s.quats, s.viewmat, torch.zeros(6, dtype=torch.float64))
+    means, quats, _ = corrected_scene(s.means, s.quats, s.viewmat, torch.zeros(6, dtype=torch.float64))
     assert float((means - s.means).abs().max()) < 1e-14
     assert float((quats - s.quats).abs().max()) < 1e-15
     assert float((corrected_viewmat(s.viewmat, torch.zeros(6, dtype=torch.float64)) - s.viewmat).abs().max()) < 1e-15
@@ -37,29 +38,29 @@ def test_quaternion_product_composes_rotations():
     a, b = a / a.norm(), b / b.norm(dim=1, keepdim=True)
     ab = quat_multiply(a, b)
     for i in range(3):
-        assert float((quat_to_rotmat(ab[i]) - quat_to_rotmat(a) @ quat_to_rotmat(b[i])).abs().max()) < 1e-14
+        assert float((quat_to_rotmat(ab)[i] - quat_to_rotmat(a[None])[0] @ quat_to_rotmat(b)[i]).abs().max()) < 1e-14
 
 
 def test_moved_scene_in_camera_frame_equals_corrected_camera():
     """Camera-frame means and rotations of T(S) under W equal those of S under D @ W."""
     s = scene64(n=9, seed=2)
-    means, quats = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
+    means, quats, corrected = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
     w, wd = s.viewmat, corrected_viewmat(s.viewmat, DELTA)
+    assert torch.equal(corrected, wd)
     assert float((wd[:3, :3] @ wd[:3, :3].T - torch.eye(3, dtype=torch.float64)).abs().max()) < 1e-14
     cam_moved = means @ w[:3, :3].T + w[:3, 3]
     cam_true = s.means @ wd[:3, :3].T + wd[:3, 3]
     assert float((cam_moved - cam_true).abs().max()) < 1e-13
-    unit = lambda q: q / q.norm(dim=1, keepdim=True)  # noqa: E731
     for i in range(len(quats)):
-        rot_moved = w[:3, :3] @ quat_to_rotmat(unit(quats)[i])
-        rot_true = wd[:3, :3] @ quat_to_rotmat(unit(s.quats)[i])
+        rot_moved = w[:3, :3] @ quat_to_rotmat(quats)[i]
+        rot_true = wd[:3, :3] @ quat_to_rotmat(s.quats)[i]
         assert float((rot_moved - rot_true).abs().max()) < 1e-13
     assert torch.allclose(quats.norm(dim=1), s.quats.norm(dim=1), rtol=1e-14, atol=0)
 
 
 def test_reference_render_of_moved_scene_equals_corrected_camera():
     s = scene64(n=30, seed=3)
-    means, quats = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
+    means, quats, _ = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
     moved = reference.rasterize(means, quats, s.scales, s.opacities, s.colors, s.viewmat, s.K, s.width, s.height)
     true = reference.rasterize(s.means, s.quats, s.scales, s.opacities, s.colors, corrected_viewmat(s.viewmat, DELTA),
                                s.K, s.width, s.height)
@@ -72,7 +73,7 @@ def test_correction_gradcheck_float64():
     s = scene64(n=6, width=9, height=7, seed=4)
 
     def f(delta):
-        means, quats = corrected_scene(s.means, s.quats, s.viewmat, delta)
+        means, quats, _ = corrected_scene(s.means, s.quats, s.viewmat, delta)
         rgb, alpha, _ = reference.rasterize(means, quats, s.scales, s.opacities, s.colors, s.viewmat, s.K,
                                             s.width, s.height)
         return rgb, alpha, corrected_viewmat(s.viewmat, delta)
@@ -91,7 +92,7 @@ def test_correction_gradient_through_warp_matches_reference(device, sh_degree):
 
     def loss(render, dtype, dev, delta):
         sd = s.to(dtype, device=dev)
-        means, quats = corrected_scene(sd.means, sd.quats, sd.viewmat, delta)
+        means, quats, _ = corrected_scene(sd.means, sd.quats, sd.viewmat, delta)
         rgb, alpha = render(means, quats, sd.scales, sd.opacities, sd.colors, sd.viewmat, sd.K, s.width, s.height,
                             sh_degree=sh_degree)[:2]
         return (rgb * cot[0].to(dev, dtype)).sum() + (alpha * cot[1].to(dev, dtype)).sum()

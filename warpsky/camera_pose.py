@@ -1,5 +1,5 @@
 """Small rigid corrections of a camera's pose, applied to the scene so the rasteriser needs no
-camera gradients (training-camera refinement, ``TrainConfig.pose_opt``).
+camera gradients (training-camera refinement, ``TrainConfig.lr_pose``).
 
 A correction is a tangent ``delta`` [6]: ``omega`` [3] (rotation vector, radians) and ``tau`` [3]
 (translation, world units), both in the camera's frame. Its rigid transform is
@@ -19,22 +19,14 @@ from __future__ import annotations
 
 import torch
 
+from warpsky.strategy.ops import quat_to_rotmat
+
 
 def correction_quat(omega: torch.Tensor) -> torch.Tensor:
     """Unit quaternion [4] (w, x, y, z) of the rotation vector ``omega`` [3] (radians):
     ``normalise(1, omega / 2)``."""
     q = torch.cat([omega.new_ones(1), 0.5 * omega])
     return q / q.norm()
-
-
-def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix [3,3] of a unit quaternion ``q`` [4] (w, x, y, z)."""
-    w, x, y, z = q.unbind()
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]).reshape(3, 3)
 
 
 def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -47,24 +39,31 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.cat([w, v], dim=1)
 
 
-def corrected_viewmat(viewmat: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """The corrected world-to-camera matrix ``D @ viewmat`` [4,4] (module doc; ``delta`` [6])."""
-    rot = quat_to_rotmat(correction_quat(delta[:3]))
-    top = torch.cat([rot @ viewmat[:3, :3], (rot @ viewmat[:3, 3] + delta[3:])[:, None]], dim=1)
+def _corrected(viewmat: torch.Tensor, q: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """``D @ viewmat`` [4,4] for D = [R(q) | tau] (module doc)."""
+    rot = quat_to_rotmat(q[None])[0]
+    top = torch.cat([rot @ viewmat[:3, :3], (rot @ viewmat[:3, 3] + tau)[:, None]], dim=1)
     return torch.cat([top, viewmat[3:]], dim=0)
 
 
+def corrected_viewmat(viewmat: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """The corrected world-to-camera matrix ``D @ viewmat`` [4,4] (module doc; ``delta`` [6])."""
+    return _corrected(viewmat, correction_quat(delta[:3]), delta[3:])
+
+
 def corrected_scene(means: torch.Tensor, quats: torch.Tensor, viewmat: torch.Tensor,
-                    delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                    delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The Gaussians moved by ``T = W^-1 D W`` (module doc): ``means`` [N,3] world units and
     ``quats`` [N,4] (w, x, y, z, any norm) under ``viewmat`` W [4,4] world-to-camera, ``delta``
     [6]; returns the moved means [N,3] and quats [N,4] (norms kept), so that rendering them
-    under W gives the image of the scene under ``D @ W``. Differentiable in all four."""
+    under W gives the image of the scene under ``D @ W``, and ``D @ W`` [4,4] itself (what
+    :func:`corrected_viewmat` gives). Differentiable in all four."""
     q = correction_quat(delta[:3])
+    corrected = _corrected(viewmat, q, delta[3:])
     r, t = viewmat[:3, :3], viewmat[:3, 3]
-    rot_d = quat_to_rotmat(q)
-    # T's rotation is D's conjugated into the world frame: the same angle about R^T times D's axis
+    # T = W^-1 (D W): rotation R^T (Rd R), shift R^T ((Rd t + tau) - t); its quaternion is D's
+    # conjugated into the world frame: the same angle about R^T times D's axis
     q_t = torch.cat([q[:1], r.T @ q[1:]])
-    rot_t = r.T @ rot_d @ r
-    shift = r.T @ (rot_d @ t - t + delta[3:])
-    return means @ rot_t.T + shift, quat_multiply(q_t, quats)
+    rot_t = r.T @ corrected[:3, :3]
+    shift = r.T @ (corrected[:3, 3] - t)
+    return means @ rot_t.T + shift, quat_multiply(q_t, quats), corrected

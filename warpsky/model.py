@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from warpsky.atomic import atomic_target
-from warpsky.camera_pose import corrected_scene, corrected_viewmat
+from warpsky.camera_pose import corrected_scene
 from warpsky.config import ModelConfig, RunConfig, dataclass_from_json
 from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
@@ -113,8 +113,7 @@ class Baked:
         w, h = int(camera["width"]), int(camera["height"])
         means, quats, viewmat = self.means, self.quats, camera["viewmat"]
         if "pose_delta" in camera:  # the scene moved so that the photo's camera sees it as the corrected one does
-            means, quats = corrected_scene(means, quats, viewmat, camera["pose_delta"])
-            viewmat = corrected_viewmat(viewmat, camera["pose_delta"])
+            means, quats, viewmat = corrected_scene(means, quats, viewmat, camera["pose_delta"])
         rgb, alpha, meta = rasterize(
             means, quats, self.scales, self.opacities, self.sh, camera["viewmat"], camera["K"], w, h,
             sh_degree=self.sh_degree, near_plane=self.near_plane, absgrad=absgrad, validate=False,

@@ -17,7 +17,8 @@ One step (:meth:`Trainer.train_step`):
    gradients add up to those of the batch mean);
 
 then (gradients and loss terms summed over the processes) one Adam step per parameter, one
-for the networks and one for the pose corrections (when refined), then the density-control strategy with every photo's screen-space gradients.
+for the networks and one for the pose corrections (when refined), then the density-control
+strategy with every photo's screen-space gradients.
 
 The plain 3DGS baseline (``TrainConfig.baseline``) runs the same step with no networks: no
 appearance, no sky (black background) and no masks (every pixel supervises). Masks only
