@@ -2,12 +2,15 @@
 known pose error back, and the trainer learns, checkpoints and restores one correction per
 training photo."""
 
+import pytest
 import torch
 
 from warpsky.camera_pose import corrected_viewmat
 from warpsky.config import preset
-from warpsky.model import Baked
-from warpsky.run_folder import open_scene
+from warpsky.eval import evaluate_views
+from warpsky.model import Baked, open_run, pose_corrections
+from warpsky.run_folder import RunFolderError, open_scene
+from warpsky.train.driver import train
 from warpsky.train.loop import Trainer
 
 from gaussian_scenes import random_scene
@@ -78,3 +81,35 @@ def test_no_corrections_at_rate_zero(synth_scene):
     trainer.train_step()
     assert trainer.poses is None and trainer.pose_optimizer is None
     assert trainer.state_dict()["poses"] is None
+
+
+def test_an_opened_run_renders_its_training_photos_with_their_corrections(synth_scene, tmp_path):
+    """``open_run`` gives each training photo the correction the trainer learnt (what ``warpsky
+    eval --split train`` scores), the test photos none; their renders and scores match the
+    trainer's own."""
+    cfg = _config(1e-3)
+    trainer, _ = train(synth_scene, tmp_path / "run", cfg, preset="fast", progress=False)
+    run = open_run(tmp_path / "run")
+    train_ids, test_ids = run.scene.indices("train"), run.scene.indices("test")
+    assert sorted(run.pose_corrections) == train_ids
+    moved = 0
+    for i in train_ids:
+        torch.testing.assert_close(run.view(i)["pose_delta"], trainer.posed_view(i)["pose_delta"].detach(),
+                                   rtol=0, atol=0)
+        moved += bool(run.view(i)["pose_delta"].abs().sum() > 0)
+    assert moved >= 1
+    assert all("pose_delta" not in run.view(i) for i in test_ids)
+    i = next(i for i in train_ids if run.view(i)["pose_delta"].abs().sum() > 0)
+    ours = evaluate_views(run.model, [run.view(i)], run.scene.root)[0]["psnr"]
+    theirs = evaluate_views(trainer.model, [trainer.posed_view(i)], trainer.scene.root)[0]["psnr"]
+    bare = evaluate_views(run.model, [{k: v for k, v in run.view(i).items() if k != "pose_delta"}],
+                          run.scene.root)[0]["psnr"]
+    assert abs(ours - theirs) < 1e-4 and ours != bare
+
+
+def test_corrections_that_do_not_fit_the_scene_are_refused(synth_scene):
+    scene = open_scene(synth_scene, _config(1e-3))
+    n = len(scene.indices("train"))
+    assert pose_corrections({"poses": None}, scene) == {}
+    with pytest.raises(RunFolderError, match=rf"shape \({n + 1}, 6\).*{n} training photos"):
+        pose_corrections({"poses": {"delta": torch.zeros(n + 1, 6)}}, scene)

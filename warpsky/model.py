@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -45,7 +45,7 @@ from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.render import rasterize
-from warpsky.run_folder import RunDir, load_checkpoint, open_scene
+from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, open_scene
 
 #: format version of the files :meth:`SplatModel.save` writes; another is refused.
 MODEL_VERSION = 1
@@ -336,12 +336,36 @@ class TrainedRun:
     model: SplatModel
     step: int
     train_seconds: float
+    pose_corrections: dict[int, torch.Tensor] = field(default_factory=dict)
 
     def view(self, i: int) -> dict:
         """View ``i`` of the scene on the model's device (:func:`warpsky.model.device_view`), with
         its masks whenever the scene has them (plain 3DGS trains without them, but its held-out
-        error is still split by region)."""
-        return device_view(self.scene[i], self.model.device, masks=self.scene.has_masks)
+        error is still split by region), and, for a training photo of a run that refined its
+        cameras (``TrainConfig.lr_pose``), its learnt correction as ``pose_delta`` [6]."""
+        v = device_view(self.scene[i], self.model.device, masks=self.scene.has_masks)
+        if i in self.pose_corrections:
+            v["pose_delta"] = self.pose_corrections[i].to(self.model.device)
+        return v
+
+
+def pose_corrections(state: dict, scene: Scene) -> dict[int, torch.Tensor]:
+    """The learnt camera corrections of a checkpoint's training photos: scene index -> ``pose_delta``
+    [6] (rotation vector [rad], translation [world units]; :mod:`warpsky.camera_pose`), empty for
+    a run that did not refine its cameras. The checkpoint keeps them as the Trainer learns them,
+    one row per training photo in the scene's order with the translation in extents
+    (:class:`warpsky.train.poses.PoseRefiner`)."""
+    poses = state.get("poses")
+    if not poses:
+        return {}
+    ids = scene.indices("train")
+    delta = poses["delta"].detach().to("cpu", torch.float32)
+    if delta.shape != (len(ids), 6):
+        raise RunFolderError(f"the checkpoint's pose corrections have shape {tuple(delta.shape)}, "
+                             f"the scene has {len(ids)} training photos")
+    extent = training_extent(scene)
+    unit = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent])
+    return {i: delta[row] * unit for row, i in enumerate(ids)}
 
 
 def _model_from_checkpoint(state: dict, cfg: RunConfig, scene_of, device: str | torch.device) -> SplatModel:
@@ -366,7 +390,8 @@ def open_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu", max
     scene = open_scene(meta["scene"], at, run.root / "undistorted")
     state = load_checkpoint(run.checkpoint_path, cfg)
     model = _model_from_checkpoint(state, cfg, lambda: scene, device)
-    return TrainedRun(run.root, cfg, scene, model, int(state["step"]), float(state["train_seconds"]))
+    return TrainedRun(run.root, cfg, scene, model, int(state["step"]), float(state["train_seconds"]),
+                      pose_corrections(state, scene))
 
 
 def open_model(run_dir: str | os.PathLike, device: str | torch.device = "cpu") -> SplatModel:
