@@ -9,6 +9,7 @@ from warpsky.camera_pose import corrected_viewmat
 from warpsky.config import preset
 from warpsky.eval import evaluate_views
 from warpsky.model import Baked, open_run, pose_corrections
+from warpsky.novel.cameras import cameras
 from warpsky.run_folder import RunFolderError, open_scene
 from warpsky.train.driver import train
 from warpsky.train.loop import Trainer
@@ -83,13 +84,20 @@ def test_no_corrections_at_rate_zero(synth_scene):
     assert trainer.state_dict()["poses"] is None
 
 
-def test_an_opened_run_renders_its_training_photos_with_their_corrections(synth_scene, tmp_path):
+@pytest.fixture(scope="module")
+def refined_run(synth_scene, tmp_path_factory):
+    """(trainer, run folder) of a short run that refines its cameras."""
+    folder = tmp_path_factory.mktemp("runs") / "refined"
+    trainer, _ = train(synth_scene, folder, _config(1e-3), preset="fast", progress=False)
+    return trainer, folder
+
+
+def test_an_opened_run_renders_its_training_photos_with_their_corrections(refined_run):
     """``open_run`` gives each training photo the correction the trainer learnt (what ``warpsky
     eval --split train`` scores), the test photos none; their renders and scores match the
     trainer's own."""
-    cfg = _config(1e-3)
-    trainer, _ = train(synth_scene, tmp_path / "run", cfg, preset="fast", progress=False)
-    run = open_run(tmp_path / "run")
+    trainer, folder = refined_run
+    run = open_run(folder)
     train_ids, test_ids = run.scene.indices("train"), run.scene.indices("test")
     assert sorted(run.pose_corrections) == train_ids
     moved = 0
@@ -113,3 +121,30 @@ def test_corrections_that_do_not_fit_the_scene_are_refused(synth_scene):
     assert pose_corrections({"poses": None}, scene) == {}
     with pytest.raises(RunFolderError, match=rf"shape \({n + 1}, 6\).*{n} training photos"):
         pose_corrections({"poses": {"delta": torch.zeros(n + 1, 6)}}, scene)
+
+
+def test_render_cameras_of_the_training_split_are_the_refined_ones(refined_run):
+    """``--cameras train`` of a run that refined its cameras gives the corrected matrices, whose
+    render equals the render of the photo's own camera with its ``pose_delta``; test cameras
+    and cameras asked for without corrections keep the scene's matrices."""
+    run = open_run(refined_run[1])
+    train_ids = run.scene.indices("train")
+    refined = cameras(run.scene, "train", corrections=run.pose_corrections)
+    plain = cameras(run.scene, "train")
+    app = run.model.view_appearance(run.view(train_ids[0]))
+    baked = run.model.bake(app)
+    checked = 0
+    for cam, bare, i in zip(refined, plain, train_ids):
+        delta = run.pose_corrections[i]
+        torch.testing.assert_close(cam["viewmat"], corrected_viewmat(run.scene.views[i].viewmat, delta), rtol=0, atol=0)
+        torch.testing.assert_close(bare["viewmat"], run.scene.views[i].viewmat, rtol=0, atol=0)
+        if delta.abs().sum() > 0 and checked < 2:
+            with torch.no_grad():
+                direct = baked.render(cam)["image"]
+                moved = baked.render({**bare, "pose_delta": delta})["image"]
+            torch.testing.assert_close(direct, moved, rtol=0, atol=2e-5)
+            assert (baked.render(bare)["image"] - direct).abs().max() > 1e-4  # the correction shows
+            checked += 1
+    assert checked == 2
+    for cam, i in zip(cameras(run.scene, "test", corrections=run.pose_corrections), run.scene.indices("test")):
+        torch.testing.assert_close(cam["viewmat"], run.scene.views[i].viewmat, rtol=0, atol=0)

@@ -33,7 +33,7 @@ def register(subparsers) -> None:
     p.add_argument("--to", metavar="IMG_B", help="interpolation end photo")
     p.add_argument("--steps", type=int, default=30, help="interpolation steps, both ends included (default 30)")
     p.add_argument("--layout", choices=["cross", "strip", "faces"], help="layout of --cubemap (default: detected)")
-    p.add_argument("--cameras", default="test", help="test, train, orbit or a JSON camera file (default test)")
+    p.add_argument("--cameras", default="test", help="test, train (training cameras as refined by --lr-pose, where the run refined them), orbit or a JSON camera file (default test)")
     p.add_argument("--view", type=int, help="render only camera number VIEW (0-based) of --cameras")
     p.add_argument("--frames", type=int, help="orbit frames (default: --steps when interpolating, else 60)")
     p.add_argument("--fps", type=float, default=24.0, help="MP4 frame rate (default 24)")
@@ -81,7 +81,7 @@ def run(args) -> int:
         sky = sources.load_sky(args.cubemap, run.cfg.model.cubemap_size, args.layout)
         apps = [sources.sky_appearance(run, sky)]
     orbit_frames = args.frames or (len(apps) if len(apps) > 1 else None)
-    cams = cameras.cameras(run.scene, args.cameras, orbit_frames)
+    cams = cameras.cameras(run.scene, args.cameras, orbit_frames, run.pose_corrections)
     if args.view is not None:
         if not 0 <= args.view < len(cams):
             raise ValueError(f"--view {args.view}: --cameras {args.cameras} has {len(cams)} cameras")

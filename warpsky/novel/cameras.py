@@ -16,19 +16,28 @@ from pathlib import Path
 
 import torch
 
+from warpsky.camera_pose import corrected_viewmat
 from warpsky.data.scene import Scene
 
 #: orbit frames when neither --frames nor an interpolation sets the number.
 ORBIT_FRAMES = 60
 
 
-def scene_cameras(scene: Scene, split: str) -> list[dict]:
-    """The ``split`` ("test" or "train") views of ``scene`` as cameras (no photo is read)."""
+def scene_cameras(scene: Scene, split: str, corrections: dict[int, torch.Tensor] | None = None) -> list[dict]:
+    """The ``split`` ("test" or "train") views of ``scene`` as cameras (no photo is read), each
+    view ``i`` in ``corrections`` (``TrainedRun.pose_corrections``: index -> ``pose_delta`` [6])
+    under its corrected world-to-camera matrix (:func:`warpsky.camera_pose.corrected_viewmat`)."""
     ids = scene.indices(split)
     if not ids:
         raise ValueError(f"scene {scene.root} has no {split} photos; choose other --cameras")
-    return [{"viewmat": v.viewmat, "K": v.K, "width": v.width, "height": v.height, "name": v.name}
-            for v in (scene.views[i] for i in ids)]
+    corrections = corrections or {}
+
+    def viewmat(i: int) -> torch.Tensor:
+        v = scene.views[i].viewmat
+        return corrected_viewmat(v, corrections[i].to(v)) if i in corrections else v
+
+    return [{"viewmat": viewmat(i), "K": v.K, "width": v.width, "height": v.height, "name": v.name}
+            for i, v in ((i, scene.views[i]) for i in ids)]
 
 
 def read_cameras_json(path: str | Path) -> list[dict]:
@@ -108,10 +117,12 @@ def orbit_cameras(scene: Scene, frames: int) -> list[dict]:
     return cams
 
 
-def cameras(scene: Scene, spec: str, frames: int | None = None) -> list[dict]:
-    """Cameras of ``--cameras spec``: "test", "train", "orbit" (``frames`` of them) or a JSON path."""
+def cameras(scene: Scene, spec: str, frames: int | None = None,
+            corrections: dict[int, torch.Tensor] | None = None) -> list[dict]:
+    """Cameras of ``--cameras spec``: "test", "train" (with the learnt ``corrections`` of
+    :func:`scene_cameras`), "orbit" (``frames`` of them) or a JSON path."""
     if spec in ("test", "train"):
-        return scene_cameras(scene, spec)
+        return scene_cameras(scene, spec, corrections)
     if spec == "orbit":
         return orbit_cameras(scene, frames or ORBIT_FRAMES)
     return read_cameras_json(spec)
