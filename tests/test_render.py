@@ -12,7 +12,7 @@ from PIL import Image
 from warpsky import cli
 from warpsky.config import preset, with_ablation
 from warpsky.model import Baked, open_run
-from warpsky.novel.cameras import scene_cameras
+from warpsky.novel.cameras import orbit_cameras, read_cameras_json, scene_cameras
 from warpsky.novel.sources import load_sky, photo_appearance, sky_appearance
 from warpsky.ply import read_ply
 from warpsky.skyio import direction_to_face_st, linear_to_srgb, read_cubemap, srgb_to_linear, write_cubemap
@@ -63,6 +63,22 @@ def test_orbit_interpolation_video_has_one_frame_per_step(render_run, opened, tm
     video = imageio.mimread(out / "video.mp4")
     assert len(video) == 4 and video[0].shape == frames[0].shape  # 32 x 24: even, no padding
     assert not (out / "frame_0004.png").exists()
+
+
+def test_saved_cameras_are_the_rendered_ones_and_render_the_same_frames(render_run, opened, tmp_path):
+    """``--save-cameras`` writes the cameras rendered (an orbit here, after ``--view``) in the
+    JSON format ``--cameras`` reads; rendering that file gives the same frame bit for bit."""
+    common = ["--appearance", str(photo(opened)), "--quiet"]
+    saved = tmp_path / "orbit.json"
+    assert cli.main(["render", str(render_run), "-o", str(tmp_path / "a"), "--cameras", "orbit", "--frames", "5",
+                     "--view", "3", "--save-cameras", str(saved), *common]) == 0
+    (cam,) = read_cameras_json(saved)
+    orbit = orbit_cameras(opened.scene, 5)[3]
+    assert cam["name"] == "orbit_0003" and (cam["width"], cam["height"]) == (orbit["width"], orbit["height"])
+    torch.testing.assert_close(cam["viewmat"], orbit["viewmat"], rtol=0, atol=0)
+    torch.testing.assert_close(cam["K"], orbit["K"], rtol=0, atol=0)
+    assert cli.main(["render", str(render_run), "-o", str(tmp_path / "b"), "--cameras", str(saved), *common]) == 0
+    np.testing.assert_array_equal(png(tmp_path / "b" / "frame_0000.png"), png(tmp_path / "a" / "frame_0000.png"))
 
 
 def test_interpolation_endpoints_equal_the_photos_own_appearances(render_run, opened, tmp_path):

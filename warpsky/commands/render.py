@@ -35,6 +35,8 @@ def register(subparsers) -> None:
     p.add_argument("--layout", choices=["cross", "strip", "faces"], help="layout of --cubemap (default: detected)")
     p.add_argument("--cameras", default="test", help="test, train (training cameras as refined by --lr-pose, where the run refined them), orbit or a JSON camera file (default test)")
     p.add_argument("--view", type=int, help="render only camera number VIEW (0-based) of --cameras")
+    p.add_argument("--save-cameras", metavar="FILE.json", help="also write the cameras rendered (after --view) as a "
+                   "JSON camera file that --cameras reads: an orbit to edit, or a run's refined training cameras")
     p.add_argument("--frames", type=int, help="orbit frames (default: --steps when interpolating, else 60)")
     p.add_argument("--fps", type=float, default=24.0, help="MP4 frame rate (default 24)")
     p.add_argument("--no-video", action="store_true", help="PNG frames only")
@@ -86,6 +88,8 @@ def run(args) -> int:
         if not 0 <= args.view < len(cams):
             raise ValueError(f"--view {args.view}: --cameras {args.cameras} has {len(cams)} cameras")
         cams = [cams[args.view]]
+    if args.save_cameras:
+        cameras.write_cameras_json(args.save_cameras, cams)
     pairs = frames.pair_up(cams, apps)
     pngs = frames.render_frames(run.model, pairs, args.out, progress=not args.quiet)
     sequence = len(apps) > 1 or args.cameras not in ("test", "train")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from warpsky.atomic import atomic_target
 from warpsky.camera_pose import corrected_viewmat
 from warpsky.data.scene import Scene
 
@@ -69,6 +70,17 @@ def read_cameras_json(path: str | Path) -> list[dict]:
             raise ValueError(f"{where}: width and height must be positive integers, got {w!r} and {h!r}")
         cams.append({"viewmat": viewmat, "K": K, "width": w, "height": h, "name": str(c.get("name", f"camera_{k}"))})
     return cams
+
+
+def write_cameras_json(path: str | Path, cams: list[dict]) -> Path:
+    """Write ``cams`` (module doc) to ``path`` in the JSON format :func:`read_cameras_json` reads
+    (written to a temporary name, then renamed); returns the path."""
+    data = [{"name": c["name"], "viewmat": c["viewmat"].tolist(), "K": c["K"].tolist(), "width": int(c["width"]),
+             "height": int(c["height"])} for c in cams]
+    path = Path(path)
+    with atomic_target(path) as tmp:
+        Path(tmp).write_text(json.dumps(data, indent=1) + "\n")
+    return path
 
 
 def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
