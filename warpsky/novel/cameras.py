@@ -79,7 +79,7 @@ def write_cameras_json(path: str | Path, cams: list[dict]) -> Path:
              "height": int(c["height"])} for c in cams]
     path = Path(path)
     with atomic_target(path) as tmp:
-        Path(tmp).write_text(json.dumps(data, indent=1) + "\n")
+        Path(tmp).write_text("[\n" + ",\n".join(json.dumps(c) for c in data) + "\n]\n")  # a camera a line
     return path
 
 
