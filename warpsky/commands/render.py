@@ -33,7 +33,8 @@ def register(subparsers) -> None:
     p.add_argument("--to", metavar="IMG_B", help="interpolation end photo")
     p.add_argument("--steps", type=int, default=30, help="interpolation steps, both ends included (default 30)")
     p.add_argument("--layout", choices=["cross", "strip", "faces"], help="layout of --cubemap (default: detected)")
-    p.add_argument("--cameras", default="test", help="test, train (training cameras as refined by --lr-pose, where the run refined them), orbit or a JSON camera file (default test)")
+    p.add_argument("--cameras", default="test", help="test, train (the training cameras, as refined where the run "
+                   "was trained with --lr-pose), orbit or a JSON camera file (default test)")
     p.add_argument("--view", type=int, help="render only camera number VIEW (0-based) of --cameras")
     p.add_argument("--save-cameras", metavar="FILE.json", help="also write the cameras rendered (after --view) as a "
                    "JSON camera file that --cameras reads: an orbit to edit, or a run's refined training cameras")

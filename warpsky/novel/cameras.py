@@ -32,13 +32,12 @@ def scene_cameras(scene: Scene, split: str, corrections: dict[int, torch.Tensor]
     if not ids:
         raise ValueError(f"scene {scene.root} has no {split} photos; choose other --cameras")
     corrections = corrections or {}
-
-    def viewmat(i: int) -> torch.Tensor:
-        v = scene.views[i].viewmat
-        return corrected_viewmat(v, corrections[i].to(v)) if i in corrections else v
-
-    return [{"viewmat": viewmat(i), "K": v.K, "width": v.width, "height": v.height, "name": v.name}
-            for i, v in ((i, scene.views[i]) for i in ids)]
+    cams = []
+    for i in ids:
+        v = scene.views[i]
+        viewmat = corrected_viewmat(v.viewmat, corrections[i].to(v.viewmat)) if i in corrections else v.viewmat
+        cams.append({"viewmat": viewmat, "K": v.K, "width": v.width, "height": v.height, "name": v.name})
+    return cams
 
 
 def read_cameras_json(path: str | Path) -> list[dict]:
