@@ -22,6 +22,12 @@ import torch
 from warpsky.strategy.ops import quat_to_rotmat
 
 
+def stored_to_world(extent: float) -> torch.Tensor:
+    """[6] factors from a correction as training stores it (rotation [rad], translation in scene
+    extents: :class:`warpsky.train.poses.PoseRefiner`) to ``delta`` (translation in world units)."""
+    return torch.tensor([1.0, 1.0, 1.0, extent, extent, extent])
+
+
 def correction_quat(omega: torch.Tensor) -> torch.Tensor:
     """Unit quaternion [4] (w, x, y, z) of the rotation vector ``omega`` [3] (radians):
     ``normalise(1, omega / 2)``."""

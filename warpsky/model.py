@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from warpsky.atomic import atomic_target
-from warpsky.camera_pose import corrected_scene
+from warpsky.camera_pose import corrected_scene, stored_to_world
 from warpsky.config import ModelConfig, RunConfig, dataclass_from_json
 from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
@@ -363,8 +363,7 @@ def pose_corrections(state: dict, scene: Scene) -> dict[int, torch.Tensor]:
     if delta.shape != (len(ids), 6):
         raise RunFolderError(f"the checkpoint's pose corrections have shape {tuple(delta.shape)}, "
                              f"the scene has {len(ids)} training photos")
-    extent = training_extent(scene)
-    unit = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent])
+    unit = stored_to_world(training_extent(scene))  # the Trainer's extent, so its PoseRefiner.correction
     return {i: delta[row] * unit for row, i in enumerate(ids)}
 
 

@@ -66,9 +66,9 @@ class Trainer:
         self.share = world.share(t.batch_size)  # this process's slots of each step's batch
         self.lr_factor = batch_adam(t.batch_size)[0]
         self.train_ids = scene.indices("train")
-        self.pose_rows = {i: row for row, i in enumerate(self.train_ids)}  # view -> row of the pose corrections
         if not self.train_ids:
             raise SceneError(f"scene {scene.root} has no training photos")
+        self.pose_rows = {i: row for row, i in enumerate(self.train_ids)}  # view -> row of the pose corrections
         self.needs_masks = not t.baseline
         if self.needs_masks and not scene.has_masks:
             missing = next(v.name for v in scene.views if v.mask_path is None)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from warpsky.camera_pose import stored_to_world
+
 
 class PoseRefiner(nn.Module):
     """``delta`` [n, 6], one row per training photo, zero at the start (the scene's poses): a
@@ -16,7 +18,7 @@ class PoseRefiner(nn.Module):
     def __init__(self, n: int, extent: float):
         super().__init__()
         self.delta = nn.Parameter(torch.zeros(n, 6))
-        self.register_buffer("unit", torch.tensor([1.0, 1.0, 1.0, extent, extent, extent]))
+        self.register_buffer("unit", stored_to_world(extent))
 
     def correction(self, row: int) -> torch.Tensor:
         return self.delta[row] * self.unit
