@@ -7,7 +7,7 @@ import torch
 
 import warpsky
 from warpsky import reference
-from warpsky.camera_pose import corrected_scene, corrected_viewmat, quat_multiply
+from warpsky.camera_pose import corrected_inputs, corrected_scene, corrected_viewmat, quat_multiply
 from warpsky.strategy.ops import quat_to_rotmat
 
 from gaussian_scenes import random_scene
@@ -58,15 +58,25 @@ def test_moved_scene_in_camera_frame_equals_corrected_camera():
     assert torch.allclose(quats.norm(dim=1), s.quats.norm(dim=1), rtol=1e-14, atol=0)
 
 
-def test_reference_render_of_moved_scene_equals_corrected_camera():
-    s = scene64(n=30, seed=3)
-    means, quats, _ = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
-    moved = reference.rasterize(means, quats, s.scales, s.opacities, s.colors, s.viewmat, s.K, s.width, s.height)
+@pytest.mark.parametrize("sh_degree", [None, 3])
+def test_reference_render_of_moved_scene_equals_corrected_camera(sh_degree):
+    """corrected_inputs under W renders exactly what the unmoved scene gives under D @ W, the
+    view-dependent colour of SH degree 3 included, which the moved scene's own view directions
+    (turned by T) would miss."""
+    s = scene64(n=30, seed=3, sh_degree=sh_degree)
+    means, quats, colors, degree, _ = corrected_inputs(s.means, s.quats, s.colors, sh_degree, s.viewmat, DELTA)
+    moved = reference.rasterize(means, quats, s.scales, s.opacities, colors, s.viewmat, s.K, s.width, s.height,
+                                sh_degree=degree)
     true = reference.rasterize(s.means, s.quats, s.scales, s.opacities, s.colors, corrected_viewmat(s.viewmat, DELTA),
-                               s.K, s.width, s.height)
+                               s.K, s.width, s.height, sh_degree=sh_degree)
     assert float(true[1].max()) > 0.5  # the scene covers the image
     for a, b in zip(moved, true):
         assert float((a - b).abs().max()) < 1e-10
+    if sh_degree:
+        means, quats, _ = corrected_scene(s.means, s.quats, s.viewmat, DELTA)
+        turned = reference.rasterize(means, quats, s.scales, s.opacities, s.colors, s.viewmat, s.K, s.width,
+                                     s.height, sh_degree=sh_degree)
+        assert float((turned[0] - true[0]).abs().max()) > 1e-3  # what the SH frame is worth here
 
 
 def test_correction_gradcheck_float64():
@@ -83,25 +93,38 @@ def test_correction_gradcheck_float64():
 
 @pytest.mark.parametrize("sh_degree", [None, 3])
 def test_correction_gradient_through_warp_matches_reference(device, sh_degree):
-    """d(loss)/d(delta) through warpsky.rasterize (float32, on each device) against the float64
-    reference, and the reference's against central differences."""
-    s = random_scene(n=40, seed=5, sh_degree=sh_degree)
+    """d(loss)/d(delta) through corrected_inputs and warpsky.rasterize (float32, on each device)
+    against the same through the float64 reference, that against the reference rendering the
+    unmoved scene under D(delta) @ W (the camera's own derivative), and that against central
+    differences."""
+    s = scene64(n=40, seed=5, sh_degree=sh_degree)  # (the moved scene equals the camera's to 1e-7 without)
     g = torch.Generator().manual_seed(9)
     cot = torch.randn(s.height, s.width, 3, generator=g, dtype=torch.float64), torch.randn(
         s.height, s.width, 1, generator=g, dtype=torch.float64)
 
+    def weigh(rgb, alpha):
+        return (rgb * cot[0].to(rgb)).sum() + (alpha * cot[1].to(alpha)).sum()
+
     def loss(render, dtype, dev, delta):
         sd = s.to(dtype, device=dev)
-        means, quats, _ = corrected_scene(sd.means, sd.quats, sd.viewmat, delta)
-        rgb, alpha = render(means, quats, sd.scales, sd.opacities, sd.colors, sd.viewmat, sd.K, s.width, s.height,
-                            sh_degree=sh_degree)[:2]
-        return (rgb * cot[0].to(dev, dtype)).sum() + (alpha * cot[1].to(dev, dtype)).sum()
+        means, quats, colors, degree, _ = corrected_inputs(sd.means, sd.quats, sd.colors, sh_degree, sd.viewmat, delta)
+        return weigh(*render(means, quats, sd.scales, sd.opacities, colors, sd.viewmat, sd.K, s.width, s.height,
+                             sh_degree=degree)[:2])
+
+    def camera_loss(delta):
+        sd = s.to(torch.float64)
+        return weigh(*reference.rasterize(sd.means, sd.quats, sd.scales, sd.opacities, sd.colors,
+                                          corrected_viewmat(sd.viewmat, delta), sd.K, s.width, s.height,
+                                          sh_degree=sh_degree)[:2])
 
     d_ref = DELTA.clone().requires_grad_()
     g_ref, = torch.autograd.grad(loss(reference.rasterize, torch.float64, "cpu", d_ref), d_ref)
+    d_cam = DELTA.clone().requires_grad_()
+    g_cam, = torch.autograd.grad(camera_loss(d_cam), d_cam)
     d_w = DELTA.to(device, torch.float32).requires_grad_()
     g_w, = torch.autograd.grad(loss(warpsky.rasterize, torch.float32, device, d_w), d_w)
     assert float(g_ref.norm()) > 1.0  # the cotangent sees the correction
+    assert float((g_cam - g_ref).norm() / g_ref.norm()) < 1e-9
     rel = float((g_w.double().cpu() - g_ref).norm() / g_ref.norm())
     assert rel < 1e-3, f"relative error of the correction's gradient {rel:.3g}"
     h = 1e-6

@@ -10,15 +10,17 @@ corrected camera's world-to-camera matrix is ``D @ viewmat``.
 Rendering the scene S under ``D @ W`` gives the image of rendering ``T(S)`` under ``W``, with
 ``T = W^-1 D W``: :func:`corrected_scene` moves the Gaussians by ``T`` (their means and their
 rotations), which the rasteriser differentiates already, so the correction's gradient comes
-through torch. The one thing this does not carry is the SH view direction's frame: view
-directions rotate by ``T``'s rotation while the SH coefficients do not, an error of the order
-of the correction's angle in the view-dependent colour alone.
+through torch. The moved scene's view directions are those of the corrected camera turned by
+``T``'s rotation, while the SH coefficients stay in the world frame, so with SH degree > 0
+:func:`corrected_inputs` evaluates the colours itself, along the corrected camera's rays to the
+unmoved means (:func:`warpsky.reference.sh_colors`, in torch), and hands the rasteriser RGB.
 """
 
 from __future__ import annotations
 
 import torch
 
+from warpsky.reference import sh_colors
 from warpsky.strategy.ops import quat_to_rotmat
 
 
@@ -73,3 +75,17 @@ def corrected_scene(means: torch.Tensor, quats: torch.Tensor, viewmat: torch.Ten
     rot_t = r.T @ corrected[:3, :3]
     shift = r.T @ (corrected[:3, 3] - t)
     return means @ rot_t.T + shift, quat_multiply(q_t, quats), corrected
+
+
+def corrected_inputs(means: torch.Tensor, quats: torch.Tensor, colors: torch.Tensor, sh_degree: int | None,
+                     viewmat: torch.Tensor, delta: torch.Tensor):
+    """What a rasteriser takes, with ``viewmat`` W itself, to render the scene under ``D @ W``:
+    the moved means [N,3] and quats [N,4] (:func:`corrected_scene`), the colours and the degree
+    to pass with them, and ``D @ W`` [4,4]. ``colors`` [N,3] RGB (``sh_degree`` None) or
+    [N,K,3] SH coefficients of ``sh_degree``; with degree > 0 they come back as the RGB [N,3]
+    seen along the corrected camera's rays (module doc) and the degree as None, with degree 0
+    (or RGB) as given, since their colour has no direction. Differentiable in every tensor."""
+    moved, turned, corrected = corrected_scene(means, quats, viewmat, delta)
+    if sh_degree:
+        colors, sh_degree = sh_colors(means, colors, corrected, sh_degree), None
+    return moved, turned, colors, sh_degree, corrected

@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from warpsky.atomic import atomic_target
-from warpsky.camera_pose import corrected_scene, stored_to_world
+from warpsky.camera_pose import corrected_inputs, stored_to_world
 from warpsky.config import ModelConfig, RunConfig, dataclass_from_json
 from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
@@ -111,12 +111,13 @@ class Baked:
         ``generator``, training); ``absgrad`` as in rasterize. No input value checks (no host
         syncs): the cubemap is the sky MLP's or was checked where it was read."""
         w, h = int(camera["width"]), int(camera["height"])
-        means, quats, viewmat = self.means, self.quats, camera["viewmat"]
+        means, quats, colors, sh_degree, viewmat = self.means, self.quats, self.sh, self.sh_degree, camera["viewmat"]
         if "pose_delta" in camera:  # the scene moved so that the photo's camera sees it as the corrected one does
-            means, quats, viewmat = corrected_scene(means, quats, viewmat, camera["pose_delta"])
+            means, quats, colors, sh_degree, viewmat = corrected_inputs(means, quats, colors, sh_degree, viewmat,
+                                                                        camera["pose_delta"])
         rgb, alpha, meta = rasterize(
-            means, quats, self.scales, self.opacities, self.sh, camera["viewmat"], camera["K"], w, h,
-            sh_degree=self.sh_degree, near_plane=self.near_plane, absgrad=absgrad, validate=False,
+            means, quats, self.scales, self.opacities, colors, camera["viewmat"], camera["K"], w, h,
+            sh_degree=sh_degree, near_plane=self.near_plane, absgrad=absgrad, validate=False,
         )
         if not sky or (self.sky is None and self.background is None):
             image = rgb
