@@ -78,7 +78,8 @@ def corrected_scene(means: torch.Tensor, quats: torch.Tensor, viewmat: torch.Ten
 
 
 def corrected_inputs(means: torch.Tensor, quats: torch.Tensor, colors: torch.Tensor, sh_degree: int | None,
-                     viewmat: torch.Tensor, delta: torch.Tensor):
+                     viewmat: torch.Tensor, delta: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int | None, torch.Tensor]:
     """What a rasteriser takes, with ``viewmat`` W itself, to render the scene under ``D @ W``:
     the moved means [N,3] and quats [N,4] (:func:`corrected_scene`), the colours and the degree
     to pass with them, and ``D @ W`` [4,4]. ``colors`` [N,3] RGB (``sh_degree`` None) or

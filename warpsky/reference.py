@@ -5,7 +5,8 @@ Every pixel meets every Gaussian (no tiles, no radii), in whatever dtype the inp
 with the 1.3x field-of-view clamp of the Jacobian, ``eps2d`` low-pass, near/far culling,
 ``alpha = min(0.999, o exp(-sigma))``, skip ``alpha < 1/255`` or ``sigma < 0``, stop before
 ``T <= 1e-4``, SH colour ``max(eval + 0.5, 0)``. Memory is O(pixels x Gaussians) per chunk of
-pixels, so use it on small images.
+pixels, so use it on small images. :func:`sh_colors` is per Gaussian (no pixels) and also
+serves training: the colours seen from a corrected camera (:mod:`warpsky.camera_pose`).
 """
 
 from __future__ import annotations
