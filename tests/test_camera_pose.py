@@ -97,7 +97,7 @@ def test_correction_gradient_through_warp_matches_reference(device, sh_degree):
     against the same through the float64 reference, that against the reference rendering the
     unmoved scene under D(delta) @ W (the camera's own derivative), and that against central
     differences."""
-    s = scene64(n=40, seed=5, sh_degree=sh_degree)  # (the moved scene equals the camera's to 1e-7 without)
+    s = scene64(n=40, seed=5, sh_degree=sh_degree)  # orthonormal W: the 1e-9 comparison with the camera needs it
     g = torch.Generator().manual_seed(9)
     cot = torch.randn(s.height, s.width, 3, generator=g, dtype=torch.float64), torch.randn(
         s.height, s.width, 1, generator=g, dtype=torch.float64)
