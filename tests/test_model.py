@@ -140,6 +140,23 @@ def test_bad_model_files_name_the_file(run, tmp_path):
         open_model(tmp_path)
 
 
+@pytest.mark.parametrize("damage", ["empty", "truncated", "cut_tail", "text"])
+def test_damaged_checkpoint_and_model_files_name_the_file(render_run, tmp_path, damage):
+    """A checkpoint or model file cut short by a full disk, or replaced by another file, raises
+    one RunFolderError naming it, whatever exception torch.load raises for that damage (EOFError,
+    RuntimeError, OSError, KeyError)."""
+    good = (render_run / "checkpoints" / "last.pt").read_bytes()
+    damaged = {"empty": b"", "truncated": good[:len(good) // 2], "cut_tail": good[:-30], "text": b"not a checkpoint\n"}[damage]
+    copy = tmp_path / "run"
+    shutil.copytree(render_run, copy)
+    (copy / "checkpoints" / "last.pt").write_bytes(damaged)
+    with pytest.raises(RunFolderError, match=r"last\.pt cannot be read as a warpsky checkpoint: truncated, damaged"):
+        open_run(copy)
+    (tmp_path / "m.pt").write_bytes(damaged)
+    with pytest.raises(RunFolderError, match=r"m\.pt cannot be read as a warpsky model file: truncated, damaged"):
+        SplatModel.load(tmp_path / "m.pt")
+
+
 def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels(run):
     from warpsky.models import colour_fit
     from warpsky.models.appearance import affine_colors

@@ -45,7 +45,7 @@ from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.render import rasterize
-from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, open_scene
+from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, open_scene, read_torch_file
 
 #: format version of the files :meth:`SplatModel.save` writes; another is refused.
 MODEL_VERSION = 1
@@ -304,7 +304,7 @@ class SplatModel:
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"no model file at {path}")
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        data = read_torch_file(path, "warpsky model file")
         if not isinstance(data, dict) or not {"version", "model_config", "model"} <= set(data):
             raise ValueError(f"{path} is not a warpsky model file (SplatModel.save)")
         if data["version"] != MODEL_VERSION:

@@ -152,6 +152,18 @@ def save_checkpoint(path: str | os.PathLike, state: dict, cfg: RunConfig) -> Non
         torch.save({"version": RUN_VERSION, "config": cfg.to_dict(), **state}, tmp)
 
 
+def read_torch_file(path: Path, what: str) -> object:
+    """``torch.load`` of ``path`` (tensors on the CPU, weights only); a truncated, damaged or
+    foreign file raises RunFolderError naming ``path`` and ``what`` it should have been, whatever
+    torch's own exception (EOFError, RuntimeError, OSError, UnpicklingError, ...)."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch reports a bad file through many exception types
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise RunFolderError(f"{path} cannot be read as a {what}: truncated, damaged or not written by "
+                             f"warpsky ({reason})") from None
+
+
 def load_checkpoint(path: str | os.PathLike, cfg: RunConfig | None = None) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint` (tensors on the CPU; a format 1
     checkpoint in the current layout, its ``model`` lacking ``near_plane``: None); with ``cfg``,
@@ -159,7 +171,7 @@ def load_checkpoint(path: str | os.PathLike, cfg: RunConfig | None = None) -> di
     path = Path(path)
     if not path.is_file():
         raise RunFolderError(f"no checkpoint at {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = read_torch_file(path, "warpsky checkpoint")
     if not isinstance(state, dict) or "config" not in state or ("params" not in state and "model" not in state):
         raise RunFolderError(f"{path} is not a warpsky checkpoint")
     _check_version(state.get("version"), path)
