@@ -63,6 +63,19 @@ def test_nan_or_negative_texels(render_run, tmp_path, value, fault):
     fails(render_sky(render_run, tmp_path / "sky.exr", tmp_path / "o"), "sky.exr", "1 texel values are " + fault)
 
 
+def test_a_scene_photo_by_its_file_name_alone(render_run, opened, tmp_path, monkeypatch):
+    """--appearance NAME, with no file NAME here, is the scene's photo of that name: the same
+    appearance as its path; a name that is neither a file nor a scene photo is refused by name."""
+    monkeypatch.chdir(tmp_path)
+    v = opened.scene.views[opened.scene.indices("test")[0]]
+    by_name, by_path = photo_appearance(opened, v.image_path.name), photo_appearance(opened, v.image_path)
+    assert by_path.colour_gain is not None  # a scene photo's: the colour match applied
+    for field in ("l_s", "l_b", "l_sf", "sky_cubemap", "colour_gain", "colour_offset"):
+        assert torch.equal(getattr(by_name, field), getattr(by_path, field)), field
+    fails(["render", str(render_run), "-o", str(tmp_path / "o"), "--appearance", "nosuch.png"],
+          "photo nosuch.png does not exist", "no photo of the scene", "has that name")
+
+
 def outside_copy(opened, tmp_path, size=None):
     """A scene photo copied outside the scene under another name (resized to ``size``), its label map."""
     v = opened.scene.views[0]

@@ -1,7 +1,8 @@
 """Appearance sources: a photo (of the scene or not), interpolated embeddings, an explicit sky.
 
-Photo rule (docs/rendering.md): a photo of the scene (its path, or a file of the same name and
-bytes as a scene photo) uses the scene's own label map. Any other photo must have the pixel size
+Photo rule (docs/rendering.md): a photo of the scene (its path, its file name alone when no file of
+that name is at hand, or a file of the same name and bytes as a scene photo) uses the scene's own
+label map. Any other photo must have the pixel size
 of one of the scene's photos (``resize=True`` scales it to the scene size of the closest aspect
 ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size), a
 segmentation backend (``backend``, as in ``warpsky prepare``), or else the backend that the
@@ -44,6 +45,19 @@ def scene_index(scene: Scene, photo: str | os.PathLike) -> int | None:
         if v.image_path.name == path.name and filecmp.cmp(v.image_path, path, shallow=False):
             return v.index
     return None
+
+
+def resolve_photo(scene: Scene, photo: str | os.PathLike) -> Path:
+    """``photo`` as a file: the path itself where it is one, else the scene photo of that file
+    name (``photo_003.png`` as `warpsky eval` and the scene's split.tsv name them);
+    FileNotFoundError naming ``photo`` when it is neither."""
+    path = Path(photo)
+    if path.is_file():
+        return path
+    named = [v.image_path for v in scene.views if v.image_path.name == str(photo)]
+    if named:
+        return named[0]
+    raise FileNotFoundError(f"photo {photo} does not exist, and no photo of the scene {scene.root} has that name")
 
 
 def _scene_size_for(scene: Scene, photo: Path, resize: bool) -> tuple[int, int]:
@@ -100,9 +114,7 @@ def photo_appearance(run: TrainedRun, photo: str | os.PathLike, mask: str | os.P
                      backend=None, resize: bool = False) -> Appearance | None:
     """Appearance of ``photo`` under the model of ``run`` (module doc for the rules); None for a
     baseline run."""
-    photo = Path(photo)
-    if not photo.is_file():
-        raise FileNotFoundError(f"photo {photo} does not exist")
+    photo = resolve_photo(run.scene, photo)
     model = run.model
     if model.networks is not None and not model.models_appearance:
         return fixed_appearance(model)
