@@ -3,6 +3,7 @@ to a scene profile) by the fields it changes, and the JSON round trip of config.
 
 import dataclasses
 import json
+import math
 
 import pytest
 
@@ -182,6 +183,19 @@ def test_bad_config_values_name_the_field():
         ModelConfig(cubemap_size=0)
     with pytest.raises(ValueError, match="TrainConfig.sh_degree"):
         TrainConfig(sh_degree=4)
+
+
+@pytest.mark.parametrize("section, name, value", [
+    (TrainConfig, "lr_means", math.nan), (TrainConfig, "lr_scales", math.inf), (TrainConfig, "grow_grad2d", math.nan),
+    (TrainConfig, "downscale", math.nan), (LossConfig, "lambda_ssim", math.inf), (LossConfig, "opacity_eps", math.nan)])
+def test_nan_or_infinite_rates_and_weights_name_the_field(section, name, value):
+    """NaN passes every `< 0` check, and torch's optimisers name no option for it: the config refuses it."""
+    with pytest.raises(ValueError, match=rf"{section.__name__}\.{name} must be a finite number, got {value}"):
+        section(**{name: value})
+
+
+def test_an_infinite_threshold_is_accepted():
+    assert TrainConfig(prune_scale3d=math.inf).prune_scale3d == math.inf
 
 
 def test_with_iterations_scales_the_schedule():

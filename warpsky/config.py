@@ -43,6 +43,15 @@ if typing.TYPE_CHECKING:  # warpsky.config imports neither torch nor numpy (`war
     from warpsky.scene_profile import SceneProfile
 
 
+def _require_numbers(cfg) -> None:
+    """ValueError naming the first float field of the config dataclass ``cfg`` that is NaN, or
+    an infinite rate or weight (``lr_*``, ``lambda_*``); an infinite threshold stays allowed."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, float) and (math.isnan(value) or (math.isinf(value) and f.name.startswith(("lr_", "lambda_")))):
+            raise ValueError(f"{type(cfg).__name__}.{f.name} must be a finite number, got {value}")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes and switches of ``warpsky.models.SkyAwareModel``."""
@@ -159,6 +168,7 @@ class LossConfig:
     included); sky and building masks still feed the encoders and L_o."""
 
     def __post_init__(self):
+        _require_numbers(self)
         for name in ("lambda_l1", "lambda_ssim", "lambda_opacity", "lambda_opaque", "lambda_tv", "lambda_md",
                      "lambda_sky_level"):
             if getattr(self, name) < 0:
@@ -276,6 +286,7 @@ class TrainConfig:
     """Steps between preview images in previews/ (and TensorBoard images)."""
 
     def __post_init__(self):
+        _require_numbers(self)
         for name in ("iterations", "batch_size", "sh_degree_interval", "refine_every", "reset_every", "cap_max"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
