@@ -297,6 +297,16 @@ def test_failed_write_keeps_the_old_file(tmp_path):
     assert only_files(tmp_path) == ["sky.exr"]
 
 
+def test_a_folder_at_the_target_is_named_and_kept(tmp_path):
+    """Writing to a path where a folder stands fails before writing, naming the target, not the
+    temporary file (os.replace would report that one)."""
+    (tmp_path / "sky.exr").mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        write_cubemap(tmp_path / "sky.exr", np.full((6, 3, 4, 4), 0.5, np.float32))
+    assert err.value.filename == str(tmp_path / "sky.exr") and "name a file" in err.value.strerror
+    assert only_files(tmp_path) == ["sky.exr"] and (tmp_path / "sky.exr").is_dir()
+
+
 HDR_HEADER = b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n"
 
 

@@ -7,6 +7,7 @@ A reader never sees a half-written file, and a failed write leaves the old file 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import secrets
 import shutil
@@ -20,9 +21,12 @@ def atomic_target(path: str | os.PathLike) -> Iterator[str]:
     """Yield a temporary path beside ``path``; on normal exit it replaces ``path``.
 
     The temporary name (hidden, random) keeps the target's extension (some writers choose the format from it).
-    If the body raises, the temporary file is removed and ``path`` is untouched.
+    If the body raises, the temporary file is removed and ``path`` is untouched. A folder at
+    ``path`` raises IsADirectoryError naming ``path`` before anything is written.
     """
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError(errno.EISDIR, "a folder is there; name a file to write", path)
     folder, name = os.path.split(os.path.abspath(path))
     stem, ext = os.path.splitext(name)
     # a fresh name, not a created file, so the writer makes it with the usual (umask) permissions
