@@ -113,6 +113,15 @@ def test_train_refusal_leaves_an_existing_folder_as_it_was(tmp_path):
     assert [p.name for p in (tmp_path / "run").iterdir()] == ["notes.txt"]
 
 
+def test_train_into_a_run_is_refused_before_the_scene_is_read(render_run, synth_scene, capsys):
+    """The refusal comes before the scene is opened and fitted (no fitting account printed)."""
+    before = (render_run / "config.json").read_bytes()
+    fails(["train", str(synth_scene), "-o", str(render_run), "--preset", "fast", "--auto"],
+          f"{render_run} already holds a run", "pass --resume")
+    assert "cap_max" not in capsys.readouterr().out
+    assert (render_run / "config.json").read_bytes() == before
+
+
 @pytest.mark.parametrize("command", [["eval"], ["render", "-o", "OUT", "--appearance", "x.png"], ["view"],
                                      ["export-ply", "-o", "OUT/scene.ply"],
                                      ["export-sky", "--appearance", "x.png", "-o", "OUT/sky.exr"]])

@@ -158,6 +158,9 @@ def run(args) -> int:
                              "apply (only --iterations, --device, --tensorboard and --quiet do)")
         print(f"{device_line}; resuming {args.out} with its config.json")
     else:
+        from warpsky.run_folder import RunDir
+
+        RunDir(args.out).refuse_existing()  # before the scene is read and fitted, not after
         cfg, preset, why, scene = starting_config(args, args.device)
         print(f"{device_line}; preset {preset} ({why})")
         args.scene = scene
