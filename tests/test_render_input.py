@@ -152,6 +152,16 @@ def test_not_a_run_folder(tmp_path):
     ([{"viewmat": np.eye(4).tolist(), "K": np.eye(3).tolist(), "width": 8}], "entry 0: needs keys"),
     ([{"viewmat": np.eye(3).tolist(), "K": np.eye(3).tolist(), "width": 8, "height": 6}], "viewmat must be 4x4"),
     ([{"viewmat": np.eye(4).tolist(), "K": np.eye(3).tolist(), "width": 0, "height": 6}], "positive integers"),
+    ([{"viewmat": np.diag([2.0, 1, 1, 1]).tolist(), "K": np.eye(3).tolist(), "width": 8, "height": 6}],
+     "viewmat's 3x3 block is not a rotation (|R^T R - I| up to 3"),
+    ([{"viewmat": np.diag([-1.0, 1, 1, 1]).tolist(), "K": np.eye(3).tolist(), "width": 8, "height": 6}],
+     "not a rotation (|R^T R - I| up to 0, det -1)"),
+    ([{"viewmat": (np.eye(4) + np.eye(4, k=-3)).tolist(), "K": np.eye(3).tolist(), "width": 8, "height": 6}],
+     "viewmat's last row must be 0 0 0 1, got [1.0, 0.0, 0.0, 1.0]"),
+    ([{"viewmat": np.eye(4).tolist(), "K": [[50, 0.5, 4], [0, 50, 3], [0, 0, 1]], "width": 8, "height": 6}],
+     "K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"),
+    ([{"viewmat": np.eye(4).tolist(), "K": [[-50, 0, 4], [0, 50, 3], [0, 0, 1]], "width": 8, "height": 6}],
+     "with fx, fy > 0"),
 ])
 def test_bad_camera_file(render_run, opened, tmp_path, cams, fault):
     path = tmp_path / "cams.json"

@@ -5,7 +5,10 @@ z forward), ``K`` float32 [3,3] pinhole intrinsics in pixels (pixel centres at +
 ``height`` in pixels and ``name``. Scene views come at the run's training size.
 
 JSON file: a list of objects ``{"viewmat": 4x4 nested list, "K": 3x3, "width": int,
-"height": int}`` (an optional ``"name"``), in the units above.
+"height": int}`` (an optional ``"name"``), in the units above. ``viewmat`` must be rigid (a
+rotation, to RIGID_TOL, and a translation over the row 0 0 0 1) and ``K`` of the form
+[[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0: the rasteriser reads no scale, shear or
+skew, so such a camera would render other than it says.
 """
 
 from __future__ import annotations
@@ -22,6 +25,22 @@ from warpsky.data.scene import Scene
 
 #: orbit frames when neither --frames nor an interpolation sets the number.
 ORBIT_FRAMES = 60
+#: largest |R^T R - I| entry of a camera file's rotation (float32 round trips give ~1e-7).
+RIGID_TOL = 1e-3
+
+
+def camera_form_fault(viewmat: torch.Tensor, K: torch.Tensor) -> str | None:
+    """What keeps ``viewmat`` [4,4] and ``K`` [3,3] (finite) from being a rigid world-to-camera
+    matrix and a pinhole matrix without skew (module doc), or None when they are."""
+    rot = viewmat[:3, :3].double()
+    error = (rot.T @ rot - torch.eye(3, dtype=torch.float64)).abs().max().item()
+    if error > RIGID_TOL or torch.linalg.det(rot).item() <= 0:
+        return f"viewmat's 3x3 block is not a rotation (|R^T R - I| up to {error:.3g}, det {torch.linalg.det(rot).item():.3g})"
+    if viewmat[3].tolist() != [0.0, 0.0, 0.0, 1.0]:
+        return f"viewmat's last row must be 0 0 0 1, got {viewmat[3].tolist()}"
+    if K[0, 1] != 0 or K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0] or K[0, 0] <= 0 or K[1, 1] <= 0:
+        return f"K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+    return None
 
 
 def scene_cameras(scene: Scene, split: str, corrections: dict[int, torch.Tensor] | None = None) -> list[dict]:
@@ -64,6 +83,8 @@ def read_cameras_json(path: str | Path) -> list[dict]:
             raise ValueError(f"{where}: viewmat must be 4x4 and K 3x3, got {list(viewmat.shape)} and {list(K.shape)}")
         if not (torch.isfinite(viewmat).all() and torch.isfinite(K).all()):
             raise ValueError(f"{where}: viewmat or K holds NaN or Inf")
+        if fault := camera_form_fault(viewmat, K):
+            raise ValueError(f"{where}: {fault}")
         w, h = c["width"], c["height"]
         if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
             raise ValueError(f"{where}: width and height must be positive integers, got {w!r} and {h!r}")
