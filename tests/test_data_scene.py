@@ -87,3 +87,23 @@ def test_distorted_scene_needs_cache(tmp_path):
     assert v.image_path.parent == tmp_path / "cache" / "images"
     assert s.image(0).shape == (v.height, v.width, 3)
     assert v.K[0, 0] == pytest.approx(50.0) and v.K[0, 1] == 0  # focal kept, pinhole
+
+
+def test_nan_in_the_model_is_named(tmp_path):
+    """A NaN sparse point or focal length is refused when the scene is read, naming the model
+    (not later, in the nearest-neighbour search of the initial scales or in the rasteriser)."""
+    import pycolmap
+
+    write_tiny_scene(tmp_path)
+    sparse = tmp_path / "sparse" / "0"
+    rec = pycolmap.Reconstruction(sparse)
+    rec.points3D[next(iter(rec.points3D))].xyz = np.array([np.nan, 0.0, 0.0])
+    rec.write(sparse)
+    with pytest.raises(SceneError, match=r"1 of the 3 sparse points in .*sparse/0 have NaN or infinite positions"):
+        Scene.load(tmp_path)
+    write_tiny_scene(tmp_path)
+    rec = pycolmap.Reconstruction(sparse)
+    rec.cameras[1].params = [np.nan, 52.0, 20.0, 15.0]
+    rec.write(sparse)
+    with pytest.raises(SceneError, match=r"photo a.png has a NaN or infinite pose or camera 1 in .*sparse/0"):
+        Scene.load(tmp_path)

@@ -145,6 +145,8 @@ class Scene(torch.utils.data.Dataset):
                     f"{cam.width}x{cam.height}: the photos do not match the poses"
                 )
             K = colmap.pinhole_K(cam)
+            if not (np.isfinite(K).all() and np.isfinite(colmap.viewmat(im)).all()):
+                raise SceneError(f"photo {im.name} has a NaN or infinite pose or camera {im.camera_id} in {sparse}")
             out_size = target_size(cam.width, cam.height, downscale, max_side)
             K = scale_intrinsics(K, (cam.width, cam.height), out_size)
             views.append(
@@ -165,6 +167,8 @@ class Scene(torch.utils.data.Dataset):
             raise SceneError(f"{len(unreadable)} file(s) of scene {root} cannot be read: {'; '.join(unreadable)}; "
                              f"`warpsky prepare {root} -o NEW_SCENE{masks}` makes a scene that leaves them out")
         xyz, rgb = colmap.sparse_points(rec)
+        if bad := int((~np.isfinite(xyz).all(axis=1)).sum()):
+            raise SceneError(f"{bad} of the {len(xyz)} sparse points in {sparse} have NaN or infinite positions")
         return cls(root, views, torch.from_numpy(xyz), torch.from_numpy(rgb))
 
     def __len__(self) -> int:
