@@ -122,6 +122,19 @@ def test_train_into_a_run_is_refused_before_the_scene_is_read(render_run, synth_
     assert (render_run / "config.json").read_bytes() == before
 
 
+@pytest.mark.parametrize("command", [["eval"], ["render", "-o", "OUT", "--cubemap", "sky.exr"], ["train", "--resume"]])
+def test_a_run_whose_scene_was_moved(render_run, tmp_path, command):
+    """The error names the scene folder and the config.json that names it, and says what to do."""
+    run = tmp_path / "run"
+    shutil.copytree(render_run, run)
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "scene": str(tmp_path / "gone")}))
+    args = ["train", "-o", str(run), "--resume"] if command[0] == "train" else \
+        [command[0], str(run)] + [a.replace("OUT", str(tmp_path / "out")) for a in command[1:]]
+    fails(args, f"scene folder {tmp_path / 'gone'}, which {run / 'config.json'} names, does not exist",
+          "set \"scene\" in that file")
+
+
 @pytest.mark.parametrize("command", [["eval"], ["render", "-o", "OUT", "--appearance", "x.png"], ["view"],
                                      ["export-ply", "-o", "OUT/scene.ply"],
                                      ["export-sky", "--appearance", "x.png", "-o", "OUT/sky.exr"]])

@@ -45,7 +45,7 @@ from warpsky.data.scene import Scene
 from warpsky.models import Appearance, SkyAwareModel, colour_fit, compose_sky, pixel_ray_directions
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.render import rasterize
-from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, open_scene, read_torch_file
+from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, read_torch_file
 
 #: format version of the files :meth:`SplatModel.save` writes; another is refused.
 MODEL_VERSION = 1
@@ -387,7 +387,7 @@ def open_run(run_dir: str | os.PathLike, device: str | torch.device = "cpu", max
     meta, cfg = run.read_config()
     at = cfg if max_side is None else dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_side=max_side,
                                                                                         downscale=1))
-    scene = open_scene(meta["scene"], at, run.root / "undistorted")
+    scene = run.open_scene(meta, at)
     state = load_checkpoint(run.checkpoint_path, cfg)
     model = _model_from_checkpoint(state, cfg, lambda: scene, device)
     return TrainedRun(run.root, cfg, scene, model, int(state["step"]), float(state["train_seconds"]),
@@ -400,4 +400,4 @@ def open_model(run_dir: str | os.PathLike, device: str | torch.device = "cpu") -
     run = RunDir(run_dir)
     meta, cfg = run.read_config()
     state = load_checkpoint(run.checkpoint_path, cfg)
-    return _model_from_checkpoint(state, cfg, lambda: open_scene(meta["scene"], cfg, run.root / "undistorted"), device)
+    return _model_from_checkpoint(state, cfg, lambda: run.open_scene(meta, cfg), device)

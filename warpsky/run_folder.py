@@ -104,6 +104,16 @@ class RunDir:
         _check_version(meta["version"], self.config_path)
         return meta, cfg
 
+    def open_scene(self, meta: dict, cfg: RunConfig) -> Scene:
+        """The scene that this run's config.json names (``meta`` of :meth:`read_config`), at the
+        size and split of ``cfg``, undistorted into this folder where it needs to be;
+        RunFolderError naming config.json when that scene folder is gone."""
+        scene = Path(meta["scene"])
+        if not scene.is_dir():
+            raise RunFolderError(f"scene folder {scene}, which {self.config_path} names, does not exist (moved or "
+                                 "deleted?): put it back, or set \"scene\" in that file to where it is now")
+        return open_scene(scene, cfg, self.root / "undistorted")
+
     def log(self, row: dict) -> None:
         """Append one JSON line to metrics.jsonl."""
         with open(self.metrics_path, "a") as f:

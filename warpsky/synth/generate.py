@@ -292,7 +292,7 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     from ..png import save_png
 
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--force) to replace it")
+        raise FileExistsError(f"{out_dir} exists and is not empty; pass --force (overwrite=True) to replace it")
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     cams = sample_cameras(cfg, rng)

@@ -140,7 +140,7 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
             cfg = cfg.replace(iterations=iterations)
             if world.is_main:
                 run.write_config(scene_dir, cfg, preset, device)
-        trainer = Trainer(open_scene(scene_dir, cfg, run.root / "undistorted"), cfg, device, world)
+        trainer = Trainer(run.open_scene(meta, cfg), cfg, device, world)
         trainer.load_state_dict(load_checkpoint(run.checkpoint_path, cfg))
         return trainer, board()
     if cfg is None or scene_dir is None:
