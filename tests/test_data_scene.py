@@ -69,6 +69,16 @@ def test_label_map_of_another_size_is_refused(tmp_path):
         s[0]
 
 
+def test_label_map_with_another_value_is_named(tmp_path):
+    write_tiny_scene(tmp_path)
+    labels = np.ones((30, 40), np.uint8)
+    labels[:10, :10] = 7
+    Image.fromarray(labels).save(tmp_path / "masks" / "b.png")  # a grey PNG written by another tool
+    s = Scene.load(tmp_path)
+    with pytest.raises(SceneError, match=r"label map .*masks/b.png: a pseudo-mask label map holds 0, 1, 2; found 7"):
+        s[1]
+
+
 def test_distorted_scene_needs_cache(tmp_path):
     from shared_data import write_tiny_model
 

@@ -50,6 +50,9 @@ def test_masks_colours_and_png_round_trip(tmp_path):
         assert im.convert("RGB").getpixel((0, 0)) == PALETTE[TRANSIENT]
     with pytest.raises(ValueError, match="found 7"):
         split_masks(np.array([[7]]))
+    with pytest.raises(ValueError, match="found 7"):  # the 2-bit PNG would have written 3
+        save_label_map(tmp_path / "bad.png", np.array([[0, 7]], np.uint8))
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_contact_sheet_layout(tmp_path):

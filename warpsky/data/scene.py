@@ -196,14 +196,20 @@ class Scene(torch.utils.data.Dataset):
         return load_image_uint8(v.image_path, (v.width, v.height))
 
     def label_map(self, i: int) -> np.ndarray:
-        """uint8 [H,W] label map (0 transient, 1 static, 2 sky) of view ``i``."""
+        """uint8 [H,W] label map (0 transient, 1 static, 2 sky) of view ``i``; SceneError naming
+        the file for another size or another value."""
+        from ..segment.classes import check_label_map
+
         v = self.views[i]
         if v.mask_path is None:
             raise SceneError(f"view {v.name} has no label map in {self.root / 'masks'}; run `warpsky prepare`")
         msize, psize = image_size(v.mask_path), image_size(v.image_path)
         if msize != psize:
             raise SceneError(f"label map {v.mask_path} is {msize[0]}x{msize[1]} but its photo is {psize[0]}x{psize[1]}")
-        return load_label_map(v.mask_path, (v.width, v.height))
+        try:
+            return check_label_map(load_label_map(v.mask_path, (v.width, v.height)))
+        except ValueError as exc:
+            raise SceneError(f"label map {v.mask_path}: {exc}") from None
 
     def __getitem__(self, i: int) -> dict:
         from ..segment.classes import split_masks

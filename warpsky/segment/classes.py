@@ -139,11 +139,12 @@ def colorize(label_map: np.ndarray) -> np.ndarray:
 
 
 def save_label_map(path, label_map: np.ndarray) -> None:
-    """Write a uint8 [H,W] pseudo-mask label map as a palette PNG (atomically)."""
+    """Write a uint8 [H,W] pseudo-mask label map as a palette PNG (atomically); ValueError for a
+    value other than 0, 1, 2 (the 3-colour palette's 2-bit PNG would keep only its low bits)."""
     from PIL import Image
 
     from ..png import save_png
 
-    im = Image.fromarray(np.asarray(label_map, dtype=np.uint8), mode="P")
+    im = Image.fromarray(check_label_map(np.asarray(label_map, dtype=np.uint8)), mode="P")
     im.putpalette([c for rgb in PALETTE for c in rgb])
     save_png(path, im)

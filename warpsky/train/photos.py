@@ -34,7 +34,7 @@ import torch
 
 from warpsky.data.images import to_unit_float
 from warpsky.data.scene import Scene
-from warpsky.segment.classes import SKY, STATIC, TRANSIENT, check_label_map
+from warpsky.segment.classes import SKY, STATIC, TRANSIENT
 
 from .seeding import derived_seed
 
@@ -133,7 +133,7 @@ class PhotoStore:
             copied.synchronize()
         parts = [torch.from_numpy(self.scene.image_uint8(i)).reshape(-1)]
         if self.masks:
-            parts.append(torch.from_numpy(check_label_map(self.scene.label_map(i))).reshape(-1))
+            parts.append(torch.from_numpy(self.scene.label_map(i)).reshape(-1))  # values checked by Scene.label_map
         buffer = self._slab[slot, : sum(p.numel() for p in parts)]
         torch.cat(parts, out=buffer)
         with self._lock:
