@@ -207,3 +207,8 @@ def test_photo_outside_the_scene_is_segmented_by_the_given_backend(opened, tmp_p
     by_mask = photo_appearance(opened, photo, mask=tmp_path / "segmented.png")
     torch.testing.assert_close(by_backend.l_s, by_mask.l_s, rtol=0, atol=0)
     torch.testing.assert_close(by_backend.l_b, by_mask.l_b, rtol=0, atol=0)
+
+
+def test_export_sky_to_another_suffix_is_refused_before_the_run_is_opened(tmp_path):
+    fails(["export-sky", str(tmp_path / "no-run"), "--appearance", "x.png", "-o", str(tmp_path / "sky.png")],
+          f"-o {tmp_path / 'sky.png'}: the sky is written as a linear-light EXR; name a .exr file")

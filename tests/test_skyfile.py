@@ -368,3 +368,11 @@ def test_equirect_rejects_nan_panorama():
     pano[2, 3, 0] = np.nan
     with pytest.raises(ValueError, match="panorama: 1 texel values are NaN"):
         equirect_to_cubemap(pano, 4)
+
+
+def test_missing_parent_folders_are_made(tmp_path):
+    target = tmp_path / "new" / "deeper" / "sky.exr"
+    cube = np.full((6, 3, 4, 4), 0.5, np.float32)
+    write_cubemap(target, cube)
+    np.testing.assert_array_equal(read_cubemap(target), cube)
+    assert only_files(target.parent) == ["sky.exr"]

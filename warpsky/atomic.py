@@ -21,13 +21,15 @@ def atomic_target(path: str | os.PathLike) -> Iterator[str]:
     """Yield a temporary path beside ``path``; on normal exit it replaces ``path``.
 
     The temporary name (hidden, random) keeps the target's extension (some writers choose the format from it).
-    If the body raises, the temporary file is removed and ``path`` is untouched. A folder at
-    ``path`` raises IsADirectoryError naming ``path`` before anything is written.
+    If the body raises, the temporary file is removed and ``path`` is untouched. Missing parent
+    folders are made; a folder at ``path`` raises IsADirectoryError naming ``path`` before anything
+    is written.
     """
     path = os.fspath(path)
     if os.path.isdir(path):
         raise IsADirectoryError(errno.EISDIR, "a folder is there; name a file to write", path)
     folder, name = os.path.split(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
     stem, ext = os.path.splitext(name)
     # a fresh name, not a created file, so the writer makes it with the usual (umask) permissions
     tmp = os.path.join(folder, f".{stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{ext}")
@@ -65,6 +67,5 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
 
 def write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_target(path) as tmp:
         Path(tmp).write_text(text, encoding="utf-8")

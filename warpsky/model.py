@@ -292,7 +292,6 @@ class SplatModel:
     def save(self, path: str | os.PathLike) -> None:
         """Write the model to ``path`` (a torch file; temporary name, then renamed)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         config = dataclasses.asdict(self.model_config) if self.model_config is not None else None
         with atomic_target(path) as tmp:
             torch.save({"version": MODEL_VERSION, "model_config": config, "model": self.state_dict()}, tmp)

@@ -26,7 +26,6 @@ def save_png(path: str | os.PathLike, img: torch.Tensor | np.ndarray | Image.Ima
     """Write ``img`` (a PIL image, uint8 [H,W(,3)], or float [H,W(,3)] in [0,1]) to ``path`` as
     PNG; a reader never sees a half-written file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     image = img if isinstance(img, Image.Image) else Image.fromarray(to_uint8(img))
     with atomic_target(path) as tmp:
         image.save(tmp, format="PNG", optimize=True)

@@ -157,7 +157,6 @@ def open_scene(scene_dir: str | os.PathLike, cfg: RunConfig, undistort_cache: st
 def save_checkpoint(path: str | os.PathLike, state: dict, cfg: RunConfig) -> None:
     """Write ``state`` (Trainer.state_dict()) with the version and config to ``path`` atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_target(path) as tmp:
         torch.save({"version": RUN_VERSION, "config": cfg.to_dict(), **state}, tmp)
 
