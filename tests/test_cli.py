@@ -151,6 +151,10 @@ def test_prepare_checks_its_input_folder_first(tmp_path, monkeypatch):
     fails(["prepare", str(tmp_path / "photos"), "-o", str(tmp_path / "scene")],
           f"input folder {tmp_path / 'photos'} does not exist")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "notes.txt").write_text("no photo")
+    fails(["prepare", str(tmp_path / "photos"), "-o", str(tmp_path / "scene")], f"{tmp_path / 'photos'} holds no photos")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
 
 
 def test_usage_errors_are_one_line_with_status_2(tmp_path):

@@ -41,12 +41,21 @@ def find_model(folder: Path) -> Path | None:
     return None
 
 
+def photo_folder(input_dir: Path) -> Path:
+    """Where the photos of an input folder lie: its ``images/`` when it has one, else itself."""
+    return input_dir / "images" if (input_dir / "images").is_dir() else input_dir
+
+
 def check_folders(input_dir: str | os.PathLike, out_dir: str | os.PathLike, overwrite: bool = False) -> tuple[Path, Path]:
     """(input folder, scene folder), resolved, once it is clear that the scene can be written:
-    the input folder exists, the scene folder lies outside it and is empty unless ``overwrite``."""
+    the input folder exists and holds photos (SfMError naming it when it holds none), the scene
+    folder lies outside it and is empty unless ``overwrite``."""
+    from .sfm import list_photos
+
     input_dir, out_dir = Path(input_dir).resolve(), Path(out_dir).resolve()
     if not input_dir.is_dir():
         raise FileNotFoundError(f"input folder {input_dir} does not exist")
+    list_photos(photo_folder(input_dir))
     if out_dir == input_dir or input_dir in out_dir.parents:
         raise ValueError(f"the scene folder {out_dir} must lie outside the input folder {input_dir}")
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
@@ -90,7 +99,7 @@ def prepare_scene(
     summary: dict = {"input": str(input_dir), **({"segmentation": segmentation} if segmentation else {})}
     with atomic_dir(out_dir) as tmp:
         model_dir = find_model(input_dir)
-        image_dir = input_dir / "images" if (input_dir / "images").is_dir() else input_dir
+        image_dir = photo_folder(input_dir)
         if model_dir is None:
             names = list_photos(image_dir)
             summary["left_out"] = unreadable_photos(image_dir, names)
