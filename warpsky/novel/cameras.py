@@ -34,8 +34,9 @@ def camera_form_fault(viewmat: torch.Tensor, K: torch.Tensor) -> str | None:
     matrix and a pinhole matrix without skew (module doc), or None when they are."""
     rot = viewmat[:3, :3].double()
     error = (rot.T @ rot - torch.eye(3, dtype=torch.float64)).abs().max().item()
-    if error > RIGID_TOL or torch.linalg.det(rot).item() <= 0:
-        return f"viewmat's 3x3 block is not a rotation (|R^T R - I| up to {error:.3g}, det {torch.linalg.det(rot).item():.3g})"
+    det = torch.linalg.det(rot).item()
+    if error > RIGID_TOL or det <= 0:
+        return f"viewmat's 3x3 block is not a rotation (|R^T R - I| up to {error:.3g}, det {det:.3g})"
     if viewmat[3].tolist() != [0.0, 0.0, 0.0, 1.0]:
         return f"viewmat's last row must be 0 0 0 1, got {viewmat[3].tolist()}"
     if K[0, 1] != 0 or K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0] or K[0, 0] <= 0 or K[1, 1] <= 0:
