@@ -211,4 +211,4 @@ def test_photo_outside_the_scene_is_segmented_by_the_given_backend(opened, tmp_p
 
 def test_export_sky_to_another_suffix_is_refused_before_the_run_is_opened(tmp_path):
     fails(["export-sky", str(tmp_path / "no-run"), "--appearance", "x.png", "-o", str(tmp_path / "sky.png")],
-          f"-o {tmp_path / 'sky.png'}: the sky is written as a linear-light EXR; name a .exr file")
+          f"-o {tmp_path / 'sky.png'}: cubemap data is written as .exr; name a .exr file")

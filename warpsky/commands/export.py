@@ -33,9 +33,12 @@ def run_sky(args) -> int:
     from warpsky.model import open_run
     from warpsky.novel.export import export_sky
 
-    if not args.out.lower().endswith(".exr"):  # before the run is opened
-        raise ValueError(f"-o {args.out}: the sky is written as a linear-light EXR; name a .exr file "
-                         "(`warpsky render` writes PNG frames to look at)")
+    from warpsky.skyio.files import check_cubemap_path
+
+    try:  # before the run is opened
+        check_cubemap_path(args.out)
+    except ValueError as err:
+        raise ValueError(f"-o {err}") from None
     app = photo_appearance(open_run(args.run_dir, args.device), args, args.appearance)
     export_sky(app, args.out, args.layout)
     print(f"wrote {args.out} ({args.layout}, {app.sky_cubemap.shape[-1]} px faces, linear light)")

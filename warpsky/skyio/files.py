@@ -94,15 +94,23 @@ def read_cubemap(path: str | os.PathLike, layout: str | None = None) -> np.ndarr
     return from_layout(image, layout, path)
 
 
+def check_cubemap_path(path: str | os.PathLike) -> str:
+    """``path`` as a string when :func:`write_cubemap` can write it (it ends in ``.exr``), else
+    ValueError naming it."""
+    path = os.fspath(path)
+    if os.path.splitext(path)[1].lower() != ".exr":
+        raise ValueError(f"{path}: cubemap data is written as .exr; name a .exr file (a PNG to look at: "
+                         "`warpsky render`, or write_preview_png)")
+    return path
+
+
 def write_cubemap(path: str | os.PathLike, cube: np.ndarray, layout: str = "cross", half: bool = False) -> None:
     """Write a linear-light cubemap ``[6, 3, L, L]`` as EXR in ``layout`` (see module doc).
 
     Channels are float32 (bit-exact round trip) or, with ``half``, float16. ``path`` must end in
     ``.exr``; for "faces" it is the base name of the six files.
     """
-    path = os.fspath(path)
-    if os.path.splitext(path)[1].lower() != ".exr":
-        raise ValueError(f"{path}: cubemap data is written as .exr (use write_preview_png for a PNG to look at)")
+    path = check_cubemap_path(path)
     cube = check_cubemap(cube, path)
     if layout == "faces":
         for name, face in zip(face_paths(path), cube):
