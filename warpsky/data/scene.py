@@ -144,8 +144,8 @@ class Scene(torch.utils.data.Dataset):
                     f"photo {path} is {size[0]}x{size[1]} but its camera {im.camera_id} in {sparse} is "
                     f"{cam.width}x{cam.height}: the photos do not match the poses"
                 )
-            K = colmap.pinhole_K(cam)
-            if not (np.isfinite(K).all() and np.isfinite(colmap.viewmat(im)).all()):
+            K, viewmat = colmap.pinhole_K(cam), colmap.viewmat(im)
+            if not (np.isfinite(K).all() and np.isfinite(viewmat).all()):
                 raise SceneError(f"photo {im.name} has a NaN or infinite pose or camera {im.camera_id} in {sparse}")
             out_size = target_size(cam.width, cam.height, downscale, max_side)
             K = scale_intrinsics(K, (cam.width, cam.height), out_size)
@@ -158,7 +158,7 @@ class Scene(torch.utils.data.Dataset):
                     split=split_map[im.name],
                     width=out_size[0],
                     height=out_size[1],
-                    viewmat=torch.from_numpy(colmap.viewmat(im).astype(np.float32)),
+                    viewmat=torch.from_numpy(viewmat.astype(np.float32)),
                     K=torch.from_numpy(K.astype(np.float32)),
                 )
             )
