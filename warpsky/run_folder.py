@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -161,13 +162,19 @@ def save_checkpoint(path: str | os.PathLike, state: dict, cfg: RunConfig) -> Non
         torch.save({"version": RUN_VERSION, "config": cfg.to_dict(), **state}, tmp)
 
 
+#: what torch.load raises for a cut-short, corrupted or foreign file (seen with truncations and
+#: random bytes: a zip error as RuntimeError or OSError, EOFError, KeyError, UnicodeDecodeError,
+#: UnpicklingError).
+DAMAGED_FILE_ERRORS = (EOFError, OSError, RuntimeError, KeyError, ValueError, pickle.UnpicklingError)
+
+
 def read_torch_file(path: Path, what: str) -> object:
     """``torch.load`` of ``path`` (tensors on the CPU, weights only); a truncated, damaged or
-    foreign file raises RunFolderError naming ``path`` and ``what`` it should have been, whatever
-    torch's own exception (EOFError, RuntimeError, OSError, UnpicklingError, ...)."""
+    foreign file raises RunFolderError naming ``path`` and ``what`` it should have been, whichever
+    of :data:`DAMAGED_FILE_ERRORS` torch raised for it (other errors, MemoryError say, pass)."""
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch reports a bad file through many exception types
+    except DAMAGED_FILE_ERRORS as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise RunFolderError(f"{path} cannot be read as a {what}: truncated, damaged or not written by "
                              f"warpsky ({reason})") from None
