@@ -2,9 +2,8 @@
 
 Photo rule (docs/rendering.md): a photo of the scene (its path, its file name alone when no file of
 that name is at hand, or a file of the same name and bytes as a scene photo) uses the scene's own
-label map. Any other photo must have the pixel size
-of one of the scene's photos (``resize=True`` scales it to the scene size of the closest aspect
-ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size), a
+label map. Any other photo must have the pixel size of one of the scene's photos (``resize=True``
+scales it to the scene size of the closest aspect ratio instead), and needs a label map: ``mask`` (a 0/1/2 label PNG of the photo's size), a
 segmentation backend (``backend``, as in ``warpsky prepare``), or else the backend that the
 scene's prepare.json records (:func:`scene_backend`). It is then loaded like a training photo
 (the run's downscale / max_side). A run without appearance modelling (masks only) reads no
