@@ -157,6 +157,17 @@ def test_prepare_checks_its_input_folder_first(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
 
 
+
+def test_prepare_checks_its_test_list_before_the_model(synth_scene, tmp_path, monkeypatch):
+    monkeypatch.setenv("WARPSKY_MODEL_DIR", str(tmp_path / "no-models"))  # the default backend has no model here
+    fails(["prepare", str(synth_scene), "-o", str(tmp_path / "scene"), "--test-list", str(tmp_path / "test.txt")],
+          f"test list {tmp_path / 'test.txt'} does not exist")
+    (tmp_path / "test.txt").write_text("photo_001.png\nphoto_1.png\n")
+    fails(["prepare", str(synth_scene), "-o", str(tmp_path / "scene"), "--test-list", str(tmp_path / "test.txt"),
+           "--backend", "masks", "--model", str(synth_scene / "masks")],
+          f"the test list names 1 photos that are not in {synth_scene / 'images'}: ['photo_1.png']")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["test.txt"]
+
 def test_usage_errors_are_one_line_with_status_2(tmp_path):
     fails(["train", "scene"], "the following arguments are required: -o/--out (see warpsky train --help)", status=2)
     fails(["train", "scene", "-o", str(tmp_path / "r"), "--refine-every", "often"], "--refine-every: invalid int value",

@@ -1,6 +1,7 @@
 import argparse
 import hashlib
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from warpsky.data.colmap import read_model
 from warpsky.data.prepare import prepare_scene
 from warpsky.data.scene import Scene
 from warpsky.data.sfm import SfMError
-from warpsky.data.split import read_nerfw_tsv
+from warpsky.data.split import SplitError, read_nerfw_tsv
 from warpsky.segment.backends import make_backend
 from warpsky.segment.classes import SKY, TRANSIENT
 from warpsky.synth.generate import SynthConfig, generate
@@ -65,6 +66,23 @@ def test_bad_requests_are_refused(tiny_synth, tmp_path):
     with pytest.raises(SfMError, match="holds no photos"):
         prepare_scene(tmp_path / "empty", tmp_path / "o", backend)
     assert not (tmp_path / "o").exists()  # nothing half-written
+
+
+def test_test_list_is_checked_before_posing_and_unregistered_names_reported(tiny_synth, tmp_path):
+    backend = make_backend("masks", model=tiny_synth / "masks")
+    with pytest.raises(SplitError, match=r"names 1 photos that are not in .*images: \['zz.png'\]"):
+        prepare_scene(tiny_synth, tmp_path / "o", backend, split=["photo_001.png", "zz.png"])
+    assert not (tmp_path / "o").exists()
+    bad_tsv = tmp_path / "bad.tsv"
+    bad_tsv.write_text("name\tid\tsplit\n")
+    with pytest.raises(SplitError, match="bad.tsv: the header"):
+        prepare_scene(tiny_synth, tmp_path / "o", backend, split=bad_tsv)
+    # a photo in the folder that the COLMAP model does not pose: listed as test, left out, named
+    shutil.copytree(tiny_synth, tmp_path / "in")
+    shutil.copy(tmp_path / "in" / "images" / "photo_000.png", tmp_path / "in" / "images" / "extra.png")
+    summary = prepare_scene(tmp_path / "in", tmp_path / "scene", backend, split=["photo_001.png", "extra.png"])
+    assert summary["unregistered_test"] == ["extra.png"] and summary["test"] == 1
+    assert [n for n, v in read_nerfw_tsv(tmp_path / "scene" / "split.tsv").items() if v == "test"] == ["photo_001.png"]
 
 
 def test_distorted_statue_is_undistorted_and_segmented(tmp_path):

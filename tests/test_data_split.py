@@ -1,7 +1,7 @@
 import pytest
 
-from warpsky.data.split import (SplitError, check_split, read_nerfw_tsv, split_every_k, split_from_list,
-                                write_nerfw_tsv)
+from warpsky.data.split import (SplitError, check_split, read_nerfw_tsv, read_test_list, split_every_k,
+                                split_from_list, write_nerfw_tsv)
 
 
 def test_read_photo_tourism_style_tsv(tmp_path):
@@ -51,3 +51,17 @@ def test_check_split_keeps_registered_and_flags_missing():
     assert check_split({"a": "train", "b": "test", "unregistered": "train"}, ["b", "a"], "f.tsv") == {"b": "test", "a": "train"}
     with pytest.raises(SplitError, match=r"f.tsv has no entry for 1 photos.*'c'"):
         check_split({"a": "train"}, ["a", "c"], "f.tsv")
+
+
+def test_test_list_file(tmp_path):
+    p = tmp_path / "test.txt"
+    p.write_text("  b.jpg\n\na.jpg  \n")
+    assert read_test_list(p) == ["b.jpg", "a.jpg"]
+    p.write_text("a.jpg\nb.jpg\na.jpg\n")
+    with pytest.raises(SplitError, match=r"test.txt:3: a.jpg is listed twice"):
+        read_test_list(p)
+    p.write_text("\n  \n")
+    with pytest.raises(SplitError, match=r"test list .*test.txt names no photo"):
+        read_test_list(p)
+    with pytest.raises(SplitError, match=r"test list .*missing.txt does not exist"):
+        read_test_list(tmp_path / "missing.txt")

@@ -38,18 +38,19 @@ def run(args) -> int:
     from pathlib import Path
 
     from ..data.prepare import check_folders, prepare_scene
+    from ..data.split import read_test_list
     from ..segment.backends import make_backend
     from ..segment.classes import ClassSets
 
     check_folders(args.photos, args.out, args.force)  # before the segmentation model is looked for
-    options = {"format": args.mask_format} if args.backend == "masks" else {}
-    backend = make_backend(args.backend, ClassSets.parse(args.classes), model=args.model, **options)
     if args.split:
         split = args.split
     elif args.test_list:
-        split = [ln.strip() for ln in Path(args.test_list).read_text().splitlines() if ln.strip()]
+        split = read_test_list(args.test_list)
     else:
         split = args.test_every
+    options = {"format": args.mask_format} if args.backend == "masks" else {}
+    backend = make_backend(args.backend, ClassSets.parse(args.classes), model=args.model, **options)
     model = str(Path(args.model).resolve()) if args.model and Path(args.model).exists() else args.model
     segmentation = {"backend": args.backend, "model": model, "classes": args.classes}
     summary = prepare_scene(args.photos, args.out, backend, split=split, overwrite=args.force, segmentation=segmentation,
@@ -58,6 +59,9 @@ def run(args) -> int:
     if summary["left_out"]:
         print(f"warning: left {len(summary['left_out'])} photo(s) that cannot be read out of the scene: "
               f"{'; '.join(summary['left_out'].values())}", file=sys.stderr)
+    if summary.get("unregistered_test"):
+        print(f"warning: {len(summary['unregistered_test'])} photo(s) of {args.test_list} were not registered and "
+              f"are not in the scene: {', '.join(summary['unregistered_test'][:5])}", file=sys.stderr)
     share = summary["pixel_share"]
     print(f"{args.out}: {summary['registered']} of {summary['photos']} photos registered ({summary['posed_by']}), "
           f"{summary['test']} test; pixels sky {share['sky']:.1%}, static {share['static']:.1%}, "

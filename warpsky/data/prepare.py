@@ -27,7 +27,7 @@ from tqdm import tqdm
 from . import colmap
 from ..atomic import atomic_dir, write_text
 from .scene import mask_name
-from .split import check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
+from .split import SplitError, check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
 
 #: at most this many photos go on the contact sheet (evenly spaced over the scene).
 CONTACT_SHEET_PHOTOS = 16
@@ -88,7 +88,10 @@ def prepare_scene(
     """Write the scene folder ``out_dir`` from ``input_dir``; returns the summary dict.
 
     ``backend``: a pseudo-mask backend (see :func:`warpsky.segment.backends.make_backend`).
-    ``split``: a NeRF-W tsv, k (every k-th photo is test) or a list of test names.
+    ``split``: a NeRF-W tsv, k (every k-th photo is test) or a list of test names. A tsv is read,
+    and a list checked against the input's photos, before any photo is posed, so that a bad split
+    fails before SfM; test photos that SfM does not register are left out of the split and named
+    in the summary's ``unregistered_test``.
     ``segmentation``: how ``backend`` was made (``{"backend", "model", "classes"}``, as for
     :func:`warpsky.segment.backends.make_backend`), recorded in prepare.json so that
     ``warpsky render`` can segment a new photo the same way.
@@ -96,6 +99,13 @@ def prepare_scene(
     from .sfm import SfMError, list_photos, run_sfm
 
     input_dir, out_dir = check_folders(input_dir, out_dir, overwrite)
+    split_tsv = read_nerfw_tsv(split) if isinstance(split, (str, os.PathLike)) else None
+    if not isinstance(split, (int, str, os.PathLike)):
+        split = list(split)
+        unknown = sorted(set(split) - set(list_photos(photo_folder(input_dir))))
+        if unknown:
+            raise SplitError(f"the test list names {len(unknown)} photos that are not in "
+                             f"{photo_folder(input_dir)}: {unknown[:5]}")
     summary: dict = {"input": str(input_dir), **({"segmentation": segmentation} if segmentation else {})}
     with atomic_dir(out_dir) as tmp:
         model_dir = find_model(input_dir)
@@ -151,10 +161,11 @@ def prepare_scene(
         names = sorted(im.name for im in rec.images.values() if im.has_pose)
         if isinstance(split, int):
             split_map = split_every_k(names, split)
-        elif isinstance(split, (str, os.PathLike)):
-            split_map = check_split(read_nerfw_tsv(split), names, str(split))
+        elif split_tsv is not None:
+            split_map = check_split(split_tsv, names, str(split))
         else:
-            split_map = split_from_list(names, split)
+            summary["unregistered_test"] = sorted(set(split) - set(names))
+            split_map = split_from_list(names, set(split) & set(names))
         write_nerfw_tsv(tmp / "split.tsv", {n: split_map[n] for n in names}, dataset=input_dir.name)
 
         summary.update(segment_photos(tmp, names, backend))

@@ -61,12 +61,30 @@ def split_every_k(names: Sequence[str], k: int) -> dict[str, str]:
     return {n: ("test" if i % k == 0 else "train") for i, n in enumerate(sorted(names))}
 
 
+def read_test_list(path: str | os.PathLike) -> list[str]:
+    """The test photo names of a text file, one a line (blank lines and surrounding spaces
+    ignored); SplitError naming the file when it is missing, empty or names a photo twice."""
+    path = Path(path)
+    if not path.is_file():
+        raise SplitError(f"test list {path} does not exist")
+    names: list[str] = []
+    for line_no, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        name = line.strip()
+        if name in names:
+            raise SplitError(f"{path}:{line_no}: {name} is listed twice")
+        if name:
+            names.append(name)
+    if not names:
+        raise SplitError(f"test list {path} names no photo")
+    return names
+
+
 def split_from_list(names: Sequence[str], test_names: Iterable[str]) -> dict[str, str]:
     """The photos named in ``test_names`` go to test, the others to train."""
     test = set(test_names)
     unknown = sorted(test - set(names))
     if unknown:
-        raise SplitError(f"test list names photos that are not in the scene: {unknown[:5]}")
+        raise SplitError(f"the test list names {len(unknown)} photos that are not in the scene: {unknown[:5]}")
     return {n: ("test" if n in test else "train") for n in sorted(names)}
 
 
