@@ -176,6 +176,20 @@ def test_interpolation_steps_and_cameras_must_match(render_run, opened, tmp_path
            "--cameras", "train"], "cameras and 5 appearances", "--view")
 
 
+
+@pytest.mark.parametrize("extra,fault", [
+    (["--appearance", "A", "--to", "B"], "--to IMG_B goes with --embedding-from IMG_A"),
+    (["--appearance", "A", "--frames", "5"], "--frames sets the frames of --cameras orbit, not of --cameras test"),
+    (["--appearance", "A", "--cameras", "orbit", "--frames", "0"], "--frames must be >= 1, got 0"),
+    (["--appearance", "A", "--cameras", "orbit", "--fps", "0"], "--fps must be a positive frame rate, got 0.0"),
+    (["--appearance", "A", "--cameras", "orbit", "--fps", "-3"], "--fps must be a positive frame rate, got -3.0"),
+    (["--appearance", "A", "--cameras", "orbit", "--fps", "nan"], "--fps must be a positive frame rate, got nan"),
+])
+def test_options_that_cannot_apply_are_refused_before_anything_is_written(render_run, opened, tmp_path, extra, fault):
+    a, b = (str(opened.scene.views[i].image_path) for i in (0, 1))
+    fails(["render", str(render_run), "-o", str(tmp_path / "o"), *[{"A": a, "B": b}.get(x, x) for x in extra]], fault)
+    assert not (tmp_path / "o").exists()
+
 def test_scene_backend_comes_from_prepare_json(tmp_path):
     from shared_data import DEEPLAB, need
 

@@ -65,14 +65,31 @@ def photo_appearance(run, args, photo):
     return appearance(run, photo, mask=args.mask, backend=backend, resize=args.resize)
 
 
+def check_arguments(args) -> None:
+    """ValueError naming the option when the command line asks for something it cannot mean,
+    before the run is opened."""
+    import math
+
+    if args.embedding_from and not args.to:
+        raise ValueError("--embedding-from needs --to IMG_B")
+    if args.to and not args.embedding_from:
+        raise ValueError("--to IMG_B goes with --embedding-from IMG_A (an interpolation between two photos)")
+    if args.frames is not None:
+        if args.cameras != "orbit":
+            raise ValueError(f"--frames sets the frames of --cameras orbit, not of --cameras {args.cameras}")
+        if args.frames < 1:
+            raise ValueError(f"--frames must be >= 1, got {args.frames}")
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps must be a positive frame rate, got {args.fps}")
+
+
 def run(args) -> int:
     from pathlib import Path
 
     from warpsky.model import open_run
     from warpsky.novel import cameras, frames, sources
 
-    if args.embedding_from and not args.to:
-        raise ValueError("--embedding-from needs --to IMG_B")
+    check_arguments(args)
     run = open_run(args.run_dir, args.device)
     if args.appearance:
         apps = [photo_appearance(run, args, args.appearance)]
@@ -83,7 +100,7 @@ def run(args) -> int:
     else:
         sky = sources.load_sky(args.cubemap, run.cfg.model.cubemap_size, args.layout)
         apps = [sources.sky_appearance(run, sky)]
-    orbit_frames = args.frames or (len(apps) if len(apps) > 1 else None)
+    orbit_frames = args.frames if args.frames is not None else (len(apps) if len(apps) > 1 else None)
     cams = cameras.cameras(run.scene, args.cameras, orbit_frames, run.pose_corrections)
     if args.view is not None:
         if not 0 <= args.view < len(cams):
