@@ -8,6 +8,7 @@ import types
 import pytest
 import torch
 
+from command_line import fails
 from warpsky import cli
 from warpsky.config import preset
 from warpsky.data.images import load_image
@@ -203,3 +204,4 @@ def test_eval_at_another_image_size(tiny_run, capsys):
     assert full["image_size"] == [64, 48] and (tiny_run / "eval_full_size.json").is_file()
     with pytest.raises(ValueError, match="max_side"):
         open_run(tiny_run, max_side=-1)
+    fails(["eval", str(tiny_run), "--no-lpips", "--max-side", "-5"], "--max-side must be >= 0 (0: full size), got -5")

@@ -122,6 +122,8 @@ def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = F
     score at photos of that longer side instead of the training size (0: full size;
     :func:`warpsky.model.open_run`), written to ``eval*_at{max_side}.json`` (``eval*_full_size.json``); the report's ``image_size`` is (width, height) of the
     first photo (the whole photo, whichever protocol)."""
+    if max_side is not None and max_side < 0:
+        raise ValueError(f"--max-side must be >= 0 (0: full size), got {max_side}")
     run = open_run(run_dir, device, max_side)
     ids = run.scene.indices(split)
     if not ids:
