@@ -191,6 +191,8 @@ def test_same_seed_same_scene_and_bad_config(tmp_path):
         SynthConfig(test_every=1)
     with pytest.raises(ValueError, match="min_transients"):
         SynthConfig(min_transients=4, max_transients=2)
+    with pytest.raises(ValueError, match="points must be >= 1 .*got 0"):
+        SynthConfig(points=0)
 
 
 def test_generate_command(tmp_path, capsys):

@@ -76,6 +76,8 @@ class SynthConfig:
             raise ValueError(f"test_every must be 0 (no test photos) or >= 2, got {self.test_every}")
         if self.supersample < 1:
             raise ValueError(f"supersample must be >= 1, got {self.supersample}")
+        if self.points < 1:
+            raise ValueError(f"points must be >= 1 (the sparse points that seed the Gaussians), got {self.points}")
 
 
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
