@@ -172,6 +172,8 @@ def test_usage_errors_are_one_line_with_status_2(tmp_path):
     fails(["train", "scene"], "the following arguments are required: -o/--out (see warpsky train --help)", status=2)
     fails(["train", "scene", "-o", str(tmp_path / "r"), "--refine-every", "often"], "--refine-every: invalid int value",
           status=2)
+    fails(["export-sky", "run", "--appearance", "a.png", "-o", "s.exr", "--size", "0"],
+          "unrecognized arguments: --size 0 (see warpsky export-sky --help)", status=2)
 
 
 def test_debug_lets_the_error_through_with_its_traceback(tmp_path):

@@ -44,7 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
     for command in sub.choices.values():  # after the command too: warpsky train ... --debug
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                              help="show the traceback of an error instead of one line")
+    parser.set_defaults(commands=sub.choices)
     return parser
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    """The parsed command line; an argument the command does not know is a usage error of that
+    command (``warpsky render: unrecognized arguments: --size 0 (see warpsky render --help)``),
+    not of ``warpsky`` as a whole."""
+    args, unknown = build_parser().parse_known_args(argv)
+    if unknown:
+        args.commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
+    del args.commands
+    return args
 
 
 def one_line(exc: BaseException) -> str:
@@ -65,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status (also
     for ``--help``, ``--version`` and usage errors, which argparse ends with SystemExit)."""
     try:
-        args = build_parser().parse_args(argv)
+        args = parse(argv)
     except SystemExit as exc:
         return exc.code
     prog = f"warpsky {args.command}"
