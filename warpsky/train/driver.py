@@ -167,15 +167,26 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
             board.row(row)
 
     due = lambda every: every and (trainer.step % every == 0 or trainer.step == t.iterations)  # noqa: E731
+    cuda = trainer.device.type == "cuda"
+
+    def add_step_time(t0: float, wait: bool) -> None:
+        """Add the time since ``t0`` to train_seconds; with ``wait``, once the device has finished
+        the work queued. Waiting only where train_seconds is read (logs, evaluations, previews,
+        checkpoints, the end) lets the host prepare the next step while the device still runs this
+        one's optimizer steps; every step waits for the device once anyway (the guard's read back),
+        so the device time not waited for lands in the next step's interval and the sum stays whole."""
+        if wait and cuda:
+            torch.cuda.synchronize(trainer.device)
+        trainer.train_seconds += time.perf_counter() - t0
+
     bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not (progress and main))
     stopped = False
     with _StopFlag() as stop:
         while trainer.step < t.iterations and not stopped:
             t0 = time.perf_counter()
             row = trainer.train_step()
-            if trainer.device.type == "cuda":
-                torch.cuda.synchronize(trainer.device)
-            trainer.train_seconds += time.perf_counter() - t0
+            add_step_time(t0, wait=any(due(every) for every in (t.log_every, t.eval_every, t.preview_every,
+                                                                t.checkpoint_every)))
             bar.update(1)
             bar.set_postfix(loss=f"{row['total']:.4f}", psnr=f"{row['psnr']:.2f}", gaussians=row["gaussians"])
             stopped = world.any(stop.requested, trainer.device)  # every process stops after the same step
@@ -191,6 +202,7 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
                     board.previews(trainer.step, paths)
             if due(t.checkpoint_every):
                 save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
+        add_step_time(time.perf_counter(), wait=True)  # the last step's device work
         if main:
             save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
     bar.close()
