@@ -173,8 +173,9 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
         """Add the time since ``t0`` to train_seconds; with ``wait``, once the device has finished
         the work queued. Waiting only where train_seconds is read (logs, evaluations, previews,
         checkpoints, the end) lets the host prepare the next step while the device still runs this
-        one's optimizer steps; every step waits for the device anyway (the binning's count, the guard's read back),
-        so the device time not waited for lands in the next step's interval and the sum stays whole."""
+        one's optimizer steps; every step waits for the device anyway (the binning's count, the
+        guard's read back), so the device time not waited for lands in the next step's interval and
+        the sum stays whole."""
         if wait and cuda:
             torch.cuda.synchronize(trainer.device)
         trainer.train_seconds += time.perf_counter() - t0
