@@ -1,3 +1,6 @@
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -90,3 +93,17 @@ def test_statue_undistortion_cache(tmp_path):
     colmap.undistort(tmp_path / "sub", STATUE / "images", tmp_path / "cache")
     assert time.perf_counter() - t0 < 0.5
     assert (out / ".key").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.parametrize("through_warpsky", [True, False], ids=["import_pycolmap", "bare import"])
+def test_sigterm_after_pycolmap_ends_quietly(through_warpsky):
+    """pycolmap's first import installs glog's crash handler, which prints a C stack trace for a
+    SIGTERM; through :func:`warpsky.data.colmap.import_pycolmap` SIGTERM ends the process quietly
+    (status -15). The bare import shows what it guards against."""
+    code = ("import os, signal, time\n"
+            + ("from warpsky.data.colmap import import_pycolmap\nimport_pycolmap()\n" if through_warpsky
+               else "import pycolmap\n")
+            + "os.kill(os.getpid(), signal.SIGTERM)\ntime.sleep(5)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == -signal.SIGTERM
+    assert ("SIGTERM" in done.stderr and "stack trace" in done.stderr) != through_warpsky, done.stderr

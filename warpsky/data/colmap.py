@@ -10,6 +10,9 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +23,22 @@ PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
 DISTORTED_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV")
 
 _MODEL_FILES = ("cameras", "images", "points3D")
+
+
+def import_pycolmap():
+    """The pycolmap module, for every warpsky module that uses it.
+
+    Its first import installs glog's failure signal handler, which answers a SIGTERM (``kill``,
+    ``timeout``, a batch scheduler's stop) with a C stack trace on stderr as if the process had
+    crashed. SIGTERM gets back the handler it had before the import (by default: end quietly);
+    the handler stays for the signals of real crashes (SIGSEGV, SIGABRT, ...), where its trace helps."""
+    first = "pycolmap" not in sys.modules
+    before = signal.getsignal(signal.SIGTERM)
+    import pycolmap
+
+    if first and before is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, before)
+    return pycolmap
 
 
 class ColmapModelError(ValueError):
@@ -47,7 +66,7 @@ def find_model_format(sparse_dir: str | os.PathLike) -> str:
 
 def read_model(sparse_dir: str | os.PathLike):
     """Read a COLMAP model (binary or text) into a ``pycolmap.Reconstruction``."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     sparse_dir = Path(sparse_dir)
     ext = find_model_format(sparse_dir)
@@ -136,7 +155,7 @@ def undistort(sparse_dir: str | os.PathLike, image_dir: str | os.PathLike, out_d
     Uses pycolmap's undistortion (PINHOLE output). A ``.key`` file records which model produced
     the cache; a second call with the same model returns at once. Returns ``out_dir``.
     """
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     sparse_dir, image_dir, out_dir = Path(sparse_dir), Path(image_dir), Path(out_dir)
     rec = read_model(sparse_dir)

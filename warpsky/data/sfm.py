@@ -11,6 +11,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .colmap import import_pycolmap
 from .scene import IMAGE_SUFFIXES
 
 #: photo sets up to this size are matched exhaustively (all pairs); larger ones by retrieval.
@@ -54,7 +55,7 @@ def run_sfm(
     a COLMAP 4 (faiss) vocabulary tree file for ``vocabtree``; by default the file of
     :data:`VOCAB_TREE_URL` in a model cache folder (see :func:`find_vocab_tree`).
     """
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     image_dir, work_dir = Path(image_dir), Path(work_dir)
     names = list_photos(image_dir) if names is None else names

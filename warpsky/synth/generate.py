@@ -34,6 +34,7 @@ import torch
 from tqdm import tqdm
 
 from ..atomic import atomic_dir
+from ..data.colmap import import_pycolmap
 from ..data.prepare import CONTACT_SHEET_PHOTOS
 from ..data.split import split_every_k, write_nerfw_tsv
 from ..segment.classes import SKY, STATIC, TRANSIENT, save_label_map
@@ -249,7 +250,7 @@ def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: li
 def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray, src: np.ndarray, depths: list[np.ndarray]) -> None:
     """Write a COLMAP binary model: one PINHOLE camera per photo, true poses, points + tracks
     (``src``: index into ``cams`` of the camera that found each point)."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     rec = pycolmap.Reconstruction()
     obs = _observations(xyz, src, cams, depths)
