@@ -1,4 +1,4 @@
-"""A Ctrl-C at a chosen training step, for the resume tests."""
+"""A Ctrl-C (or another signal) at a chosen training step, for the resume tests."""
 
 import os
 import signal
@@ -6,14 +6,14 @@ import signal
 from warpsky.train.loop import Trainer
 
 
-def interrupt_at(monkeypatch, step: int) -> None:
-    """Send SIGINT (Ctrl-C) to this process at the end of training step ``step``."""
+def interrupt_at(monkeypatch, step: int, sig: int = signal.SIGINT) -> None:
+    """Send ``sig`` (default SIGINT, Ctrl-C) to this process at the end of training step ``step``."""
     original = Trainer.train_step
 
     def step_then_interrupt(self):
         row = original(self)
         if self.step == step:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), sig)
         return row
 
     monkeypatch.setattr(Trainer, "train_step", step_then_interrupt)

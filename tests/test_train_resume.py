@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 
 import pytest
 import torch
@@ -50,6 +51,18 @@ def test_ctrl_c_then_resume_equals_uninterrupted_run(synth_scene, tmp_path, monk
     rows = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["step"] for r in rows] == list(range(5, N + M + 1, 5))
 
+
+
+def test_sigterm_stops_after_the_step_with_a_checkpoint(synth_scene, tmp_path, monkeypatch):
+    """A SIGTERM (kill, a batch scheduler's stop) is a Ctrl-C for a single process: the step ends,
+    the checkpoint holds it, and SIGTERM's handler is the one from before the run."""
+    before = signal.getsignal(signal.SIGTERM)
+    interrupt_at(monkeypatch, 3, signal.SIGTERM)
+    trainer, stopped = train(synth_scene, tmp_path / "run", preset("fast").replace(iterations=8, max_side=32),
+                             progress=False)
+    assert stopped and trainer.step == 3
+    assert ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")["step"] == 3
+    assert signal.getsignal(signal.SIGTERM) is before
 
 def test_failed_checkpoint_write_keeps_the_previous_one(synth_scene, tmp_path, monkeypatch):
     trainer, _ = train(synth_scene, tmp_path / "run", preset("fast").replace(iterations=2, max_side=32), progress=False)

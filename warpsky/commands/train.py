@@ -60,8 +60,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "train",
         help="train Gaussians + sky on a scene folder; writes a run folder (config, metrics, checkpoints, previews)",
-        description="Train on SCENE_DIR (from `warpsky prepare` or `warpsky synth`) into RUN_DIR. Ctrl-C writes a "
-        "checkpoint and stops; --resume continues from it. See docs/training.md.",
+        description="Train on SCENE_DIR (from `warpsky prepare` or `warpsky synth`) into RUN_DIR. Ctrl-C (or SIGTERM) "
+        "writes a checkpoint and stops; --resume continues from it. See docs/training.md.",
     )
     p.add_argument("scene", nargs="?", help="scene folder (optional with --resume: the run's own; with --config: "
                    "the file's scene when not given)")

@@ -1,6 +1,7 @@
 """A whole training run: run folder, progress bar, periodic evaluation, previews, checkpoints,
-``--resume`` and a clean stop on Ctrl-C (the first Ctrl-C finishes the current step, writes a
-checkpoint and returns; a second one interrupts at once).
+``--resume`` and a clean stop on Ctrl-C or SIGTERM (the first finishes the current step, writes a
+checkpoint and returns; a second one interrupts at once; SIGTERM on a single process only, see
+:func:`stop_signals`).
 
 Started by ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) it is one process of a
 data-parallel run (:mod:`warpsky.train.distributed`): every process trains, rank 0 alone writes
@@ -72,17 +73,19 @@ def write_sky_png(path: str | os.PathLike, cubemap: torch.Tensor) -> None:
 
 
 class _StopFlag:
-    """SIGINT handler: the first Ctrl-C asks the loop to stop after the current step."""
+    """Handlers of ``signals``: the first asks the loop to stop after the current step (the
+    checkpoint is written), a second one interrupts at once (KeyboardInterrupt)."""
 
-    def __init__(self):
+    def __init__(self, signals: tuple[int, ...]):
         self.requested = False
-        self._previous = None
+        self._signals = signals
+        self._previous: dict[int, object] = {}
 
     def __enter__(self):
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread: Ctrl-C stays a KeyboardInterrupt
-            self._previous = None
+            self._previous = {s: signal.signal(s, self._handle) for s in self._signals}
+        except ValueError:  # not the main thread: the signals keep their handlers
+            self._previous = {}
         return self
 
     def _handle(self, signum, frame):
@@ -91,8 +94,16 @@ class _StopFlag:
         self.requested = True
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for s, previous in self._previous.items():
+            signal.signal(s, previous)
+
+
+def stop_signals(world: World) -> tuple[int, ...]:
+    """The signals that stop a run cleanly: Ctrl-C (SIGINT), and for a single process SIGTERM too
+    (``kill``, a batch scheduler's notice before it ends a job). Under torchrun SIGTERM keeps its
+    default: torchrun sends it to the other processes when one fails, and they must end then, not
+    wait in the next step's all-reduce for the process that is gone."""
+    return (signal.SIGINT,) if world.size > 1 else (signal.SIGINT, signal.SIGTERM)
 
 
 def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: RunConfig | None = None,
@@ -103,7 +114,7 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
     A new run's folder gets its config.json only once the scene and the trainer are ready; when
     they fail, nothing is left behind (:meth:`RunDir.creating`). ``tensorboard``: also log to
     ``run_dir/tensorboard`` (:mod:`warpsky.train.tensorboard`). Returns the trainer and whether
-    Ctrl-C stopped it early. Under ``torchrun``: this process's part of a distributed run (module
+    Ctrl-C (or SIGTERM, :func:`stop_signals`) stopped it early. Under ``torchrun``: this process's part of a distributed run (module
     doc; ``device`` cuda becomes cuda:LOCAL_RANK); rank 0 alone writes."""
     world, device = world_from_env(device)
     run = RunDir(run_dir)
@@ -182,7 +193,7 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
 
     bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not (progress and main))
     stopped = False
-    with _StopFlag() as stop:
+    with _StopFlag(stop_signals(world)) as stop:
         while trainer.step < t.iterations and not stopped:
             t0 = time.perf_counter()
             row = trainer.train_step()
