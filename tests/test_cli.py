@@ -370,6 +370,10 @@ def test_tensorboard_logs_the_metrics_rows_and_previews(synth_scene, tmp_path):
         (image,) = events.Images(f"preview/{name}")
         with Image.open(run / "previews" / f"{name}_000004.png") as png:
             assert (image.step, image.width, image.height) == (4, *png.size)
+    # resumed: the events up to the checkpoint stay, the steps after it are logged once
+    assert cli.main(["train", "-o", str(run), "--resume", "--iterations", "6", "--quiet", "--tensorboard"]) == 0
+    events = EventAccumulator(str(run / "tensorboard"), size_guidance={"scalars": 0}).Reload()
+    assert [e.step for e in events.Scalars("train/total")] == [2, 4, 6]
 
 
 def test_tensorboard_without_the_package_is_refused_before_the_run_starts(synth_scene, tmp_path, monkeypatch):

@@ -30,6 +30,8 @@ def test_ctrl_c_then_resume_equals_uninterrupted_run(synth_scene, tmp_path, monk
     first, interrupted = train(synth_scene, tmp_path / "resumed", _config(), progress=False)
     assert interrupted and first.step == N
     monkeypatch.undo()
+    with open(tmp_path / "resumed" / "metrics.jsonl", "a") as f:  # as if killed after the checkpoint, mid-line
+        f.write(json.dumps({"step": N + 5, "total": 1.0}) + "\n" + '{"step": 3')
     resumed, interrupted = train(None, tmp_path / "resumed", resume=True, progress=False)
     assert not interrupted and resumed.step == N + M
 
@@ -47,7 +49,8 @@ def test_ctrl_c_then_resume_equals_uninterrupted_run(synth_scene, tmp_path, monk
     assert (a["model"]["sh_degree"], a["model"]["near_plane"]) == (b["model"]["sh_degree"], b["model"]["near_plane"])
     torch.testing.assert_close(b["strategy"]["grad2d"], a["strategy"]["grad2d"], rtol=1e-4, atol=1e-7)
     assert a["draws"] == b["draws"] == N + M and torch.equal(a["rng"]["device"], b["rng"]["device"])
-    # the metrics log of the resumed run continues where the first part stopped
+    # the metrics log of the resumed run continues where the checkpoint stopped: the rows logged
+    # after it, and the cut line, are gone
     rows = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["step"] for r in rows] == list(range(5, N + M + 1, 5))
 

@@ -4,7 +4,8 @@ Layout of ``RUN_DIR``::
 
     config.json          {"version": RUN_VERSION, "scene": path, "preset": name, "device": ...,
                           "train": ..., "model": ..., "loss": ...}
-    metrics.jsonl        one JSON object a line: training rows and evaluation rows ("eval")
+    metrics.jsonl        one JSON object a line: training rows and evaluation rows ("eval");
+                         a resumed run first drops the rows after its checkpoint's step
     checkpoints/last.pt  the latest checkpoint: version, config, "model" (SplatModel.state_dict())
                          and the trainer's state (step, optimizers, strategy, RNG, guard)
     previews/            step_NNNNNN.png (render | photo) and sky_NNNNNN.png (predicted cubemap)
@@ -33,7 +34,7 @@ from pathlib import Path
 
 import torch
 
-from warpsky.atomic import atomic_target
+from warpsky.atomic import atomic_target, write_text
 from warpsky.config import RunConfig
 from warpsky.data.scene import Scene, SceneError
 
@@ -119,6 +120,25 @@ class RunDir:
         """Append one JSON line to metrics.jsonl."""
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
+
+    def trim_metrics(self, step: int) -> int:
+        """Keep the rows of metrics.jsonl up to ``step`` (a resumed run's checkpoint), so that the
+        steps it trains again are not logged twice; a line cut short by a killed process goes
+        too. Returns the number of lines dropped; rewrites the file (atomically) only then."""
+        if not self.metrics_path.is_file():
+            return 0
+        lines = self.metrics_path.read_text(encoding="utf-8").splitlines()
+        kept = []
+        for line in lines:
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict) and isinstance(row.get("step"), int) and row["step"] <= step:
+                kept.append(line)
+        if len(kept) < len(lines):
+            write_text(self.metrics_path, "".join(f"{line}\n" for line in kept))
+        return len(lines) - len(kept)
 
 
 def read_config_file(path: str | os.PathLike) -> tuple[dict, RunConfig]:

@@ -141,7 +141,9 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
     """The run's Trainer, restored from its checkpoint when resuming, and its TensorBoard log
     when asked for; rank 0 writes config.json (a new run's, once both are ready, or the new
     total of a resumed one)."""
-    board = lambda: TensorBoardLog(run.root / "tensorboard") if tensorboard else None  # noqa: E731
+    def board(purge_step: int | None = None) -> TensorBoardLog | None:
+        return TensorBoardLog(run.root / "tensorboard", purge_step=purge_step) if tensorboard else None
+
     if resume:
         meta, cfg = run.read_config()
         if scene_dir is not None and Path(scene_dir).resolve() != Path(meta["scene"]):
@@ -153,7 +155,9 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
                 run.write_config(scene_dir, cfg, preset, device)
         trainer = Trainer(run.open_scene(meta, cfg), cfg, device, world)
         trainer.load_state_dict(load_checkpoint(run.checkpoint_path, cfg))
-        return trainer, board()
+        if world.is_main:
+            run.trim_metrics(trainer.step)
+        return trainer, board(trainer.step + 1)  # the first step it trains again
     if cfg is None or scene_dir is None:
         raise ValueError("a new run needs a scene folder and a configuration")
     if iterations is not None:

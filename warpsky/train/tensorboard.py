@@ -39,15 +39,17 @@ class TensorBoardLog:
     ``writer``: anything with ``add_scalar(tag, value, step)``, ``add_image(tag, hwc_uint8,
     step, dataformats="HWC")``, ``flush()`` and ``close()``; by default a
     ``torch.utils.tensorboard.SummaryWriter`` on ``folder`` (ImportError saying which extra to
-    install when the tensorboard package is missing)."""
+    install when the tensorboard package is missing). ``purge_step``: for a resumed run, the first
+    step it trains again (its checkpoint's + 1); TensorBoard hides the events of the earlier
+    session from that step on."""
 
-    def __init__(self, folder: str | os.PathLike, writer=None):
+    def __init__(self, folder: str | os.PathLike, writer=None, purge_step: int | None = None):
         if writer is None:
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except ImportError:
                 raise ImportError("--tensorboard needs the tensorboard package: pip install 'warpsky[tensorboard]'") from None
-            writer = SummaryWriter(log_dir=str(folder))
+            writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
         self.writer = writer
 
     def row(self, row: dict) -> None:
