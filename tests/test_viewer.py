@@ -75,6 +75,15 @@ def test_run_scene_frames_match_the_baked_render(render_run):
     np.testing.assert_array_equal(frame, (expected.clamp(0, 1) * 255).round().to(torch.uint8).numpy())
 
 
+#: how long the frames must stop after a drag before the camera counts as at rest [s]. viser's
+#: camera controls ease the camera to where the drag left it (smooth damping) and send each
+#: step; the last ones move it by less than a pixel, and on a loaded machine, where the browser
+#: draws slowly, they can come more than a second apart. A frame taken before they end differs
+#: from a later one at the rounding (seen once in the full suite: 14 % of the pixels 1 level off
+#: where the same frame was expected), so the exact comparisons below wait for the camera first.
+CAMERA_REST_S = 3.0
+
+
 def mean_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a.astype(np.float64) - b).mean())
 
@@ -112,7 +121,7 @@ def test_viewer_in_a_browser(render_run, chromium, tmp_path):
         assert "320x180" in page.locator("text=/frame \\d+ ·/").first.inner_text()
 
         vb.drag(page, 120)
-        n = vb.wait_for_frames(page, after=n)
+        n = vb.wait_for_frames(page, after=n, settle_s=CAMERA_REST_S)
         moved = vb.canvas_shot(page)
         assert mean_diff(moved, first) > 2, "the frame did not follow the camera"
 
@@ -121,7 +130,7 @@ def test_viewer_in_a_browser(render_run, chromium, tmp_path):
         # the browser rebuilds the camera from position, look-at and up: the same view to rounding
         assert mean_diff(vb.canvas_shot(page), first) < 0.05 * mean_diff(moved, first)
         vb.drag(page, 120)
-        n = vb.wait_for_frames(page, after=n)
+        n = vb.wait_for_frames(page, after=n, settle_s=CAMERA_REST_S)
         moved = vb.canvas_shot(page)
 
         vb.choose(page, "Photo A", f"{test_photo.name} (test)")
