@@ -8,6 +8,9 @@ chromium is installed; in CI (.ci/run installs it) a missing chromium fails.
 
 import importlib.util
 import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -165,3 +168,24 @@ def test_render_size_shrinks_to_a_pixel_budget():
     assert render_size(1280, 720, 1280, max_pixels=1.0) == (320, 180)  # never below a quarter of the sides
     assert render_size(400, 100, 400, max_pixels=1.0) == (128, 32)  # nor 32 px on the short side
     assert render_size(20, 10, 1280, max_pixels=1.0) == (20, 10)  # nor above the canvas
+
+
+def test_sigterm_stops_the_viewer_with_one_line(render_run, tmp_path):
+    """`kill` of a serving `warpsky view`: the command's cleanup runs (Terminated, warpsky.cli)
+    and it ends with status 143 and one line, no C stack trace (warpsky.data.colmap.import_pycolmap)."""
+    script = Path(sys.executable).with_name("warpsky")
+    proc = subprocess.Popen([str(script), "view", str(render_run), "--port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # up to the URL: the server is up
+            lines.append(line)
+            if "at http://" in line:
+                break
+        assert proc.poll() is None, "".join(lines)
+        proc.send_signal(signal.SIGTERM)
+        rest = proc.communicate(timeout=60)[0]
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, lines + [rest]
+    assert "warpsky view: terminated (SIGTERM)" in rest.splitlines() and "stack trace" not in rest, rest

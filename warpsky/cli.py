@@ -6,17 +6,26 @@ arguments returning an exit code). Heavy imports stay inside ``run``: building t
 neither torch nor Warp, so ``--help`` answers at once.
 
 Errors are one line: :func:`main` prints ``warpsky COMMAND: MESSAGE`` on stderr and returns 1
-(2 for a bad command line, 130 for Ctrl-C) for every exception a command raises; ``--debug``
+(2 for a bad command line, 130 for Ctrl-C, 143 for SIGTERM) for every exception a command raises; ``--debug``
 lets the exception through with its traceback instead. A command's own messages come as
 ``ValueError`` (a bad argument or combination) or as the error of the layer that found the
 problem (``SceneError``, ``RunFolderError``, ``FileNotFoundError``, ...), each naming the file or
 argument at fault. An exception of another kind (a bug, most likely) keeps its type in the line.
+
+A SIGTERM (``kill``, a batch scheduler) raises :class:`Terminated` in the command, so that what
+it has half written is removed as for Ctrl-C (temporary files and folders, a new run folder, the
+viewer's server) before it ends; ``warpsky train`` instead finishes its step and writes the
+checkpoint (:mod:`warpsky.train.driver`). Not under torchrun, where SIGTERM keeps its default.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import signal
+import threading
 import sys
 import traceback
 
@@ -59,6 +68,29 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+class Terminated(BaseException):
+    """A SIGTERM, raised where the command was (not an Exception: no ``except Exception`` of a
+    command takes it for an error of its own)."""
+
+
+def _terminated(signum, frame):
+    raise Terminated
+
+
+@contextlib.contextmanager
+def sigterm_raises():
+    """Within: a SIGTERM raises :class:`Terminated` (the main thread of a process not started by
+    torchrun only; elsewhere SIGTERM keeps its handler). The handler of before comes back after."""
+    if threading.current_thread() is not threading.main_thread() or int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def one_line(exc: BaseException) -> str:
     """The message of ``exc`` on one line: a file error as 'FILE: reason', an error of a kind
     that no layer raises on purpose with its type, line breaks folded."""
@@ -82,16 +114,22 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code
     prog = f"warpsky {args.command}"
     try:
-        if "device" in args:
-            from warpsky.commands.device import choose_device
+        with sigterm_raises():
+            if "device" in args:
+                from warpsky.commands.device import choose_device
 
-            args.device, args.device_reason = choose_device(args.device)
-        return int(args.run(args) or 0)
+                args.device, args.device_reason = choose_device(args.device)
+            return int(args.run(args) or 0)
     except KeyboardInterrupt:
         if args.debug:
             raise
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        if args.debug:
+            raise
+        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except SystemExit as exc:
         if exc.code is None or isinstance(exc.code, int):
             raise
