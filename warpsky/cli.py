@@ -25,11 +25,11 @@ import contextlib
 import importlib
 import os
 import signal
-import threading
 import sys
 import traceback
 
 import warpsky
+from warpsky.signals import sigterm_handler
 
 #: sub-command modules under warpsky.commands, in the order ``--help`` lists them.
 COMMANDS = ["prepare", "synth", "train", "eval", "render", "export", "view"]
@@ -77,18 +77,12 @@ def _terminated(signum, frame):
     raise Terminated
 
 
-@contextlib.contextmanager
-def sigterm_raises():
-    """Within: a SIGTERM raises :class:`Terminated` (the main thread of a process not started by
-    torchrun only; elsewhere SIGTERM keeps its handler). The handler of before comes back after."""
-    if threading.current_thread() is not threading.main_thread() or int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _terminated)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+def _sigterm_raises():
+    """Where a command runs, SIGTERM raises :class:`Terminated`; not under torchrun (WORLD_SIZE
+    > 1), which sends SIGTERM to the other processes when one fails: they end at once."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        return contextlib.nullcontext()
+    return sigterm_handler(_terminated)
 
 
 def one_line(exc: BaseException) -> str:
@@ -114,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code
     prog = f"warpsky {args.command}"
     try:
-        with sigterm_raises():
+        with _sigterm_raises():
             if "device" in args:
                 from warpsky.commands.device import choose_device
 

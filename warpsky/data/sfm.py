@@ -7,10 +7,12 @@ large ones) and incremental mapping; the largest model is kept.
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 from tqdm import tqdm
 
+from ..signals import sigterm_handler
 from .colmap import import_pycolmap
 from .scene import IMAGE_SUFFIXES
 
@@ -36,6 +38,7 @@ def list_photos(image_dir: str | os.PathLike) -> list[str]:
     return names
 
 
+@sigterm_handler(signal.SIG_DFL)  # SfM's C++ calls: see run_sfm's doc
 def run_sfm(
     image_dir: str | os.PathLike,
     work_dir: str | os.PathLike,
@@ -54,6 +57,10 @@ def run_sfm(
     ``vocabtree`` or ``auto`` (exhaustive up to :data:`EXHAUSTIVE_MAX` photos). ``vocab_tree``:
     a COLMAP 4 (faiss) vocabulary tree file for ``vocabtree``; by default the file of
     :data:`VOCAB_TREE_URL` in a model cache folder (see :func:`find_vocab_tree`).
+
+    While it runs, SIGTERM kills the process at once (its default): pycolmap's calls run for
+    minutes in C++, where a Python handler (warpsky.cli's, which raises Terminated) would wait for
+    the call to return, or run in the mapping's progress callback and throw through C++.
     """
     pycolmap = import_pycolmap()
 
