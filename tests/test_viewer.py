@@ -16,12 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import viser.transforms as vtf
 
 from warpsky.novel.sources import photo_appearance
 from warpsky.skyio import write_cubemap
 from warpsky.model import open_run
 from warpsky.viewer import RunScene, camera_matrices, render_size
+
+# the viewer is an extra (warpsky[viewer], in the test extra too): without viser, as on the GPU
+# machine, the module skips and the other tests still run
+vtf = pytest.importorskip("viser.transforms", reason="the viewer needs viser: pip install 'warpsky[viewer]'")
 
 _PATH = Path(__file__).resolve().parents[1] / "tools" / "viewer_browser.py"
 _spec = importlib.util.spec_from_file_location("viewer_browser", _PATH)
