@@ -213,10 +213,23 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
 def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None:
     """``steps`` steps of a throwaway trainer (the method's when it is among ``args.runs``, else
     the baseline's, which needs no masks): Warp compiles (or loads) every kernel the runs use,
-    the SSIM of gsplat's loop included, and cuBLAS / cuDNN start, outside the timed loops."""
+    the SSIM of gsplat's loop included, and cuBLAS / cuDNN start, outside the timed loops. With
+    gsplat among the runs, one gsplat rasterization of the trainer's Gaussians too: gsplat builds
+    its CUDA extension at first use (112 s on an H100 on 2026-12-21, which fell inside gsplat's
+    timed loop and gave it 3.4 it/s instead of about 130)."""
     trainer = warpsky_trainer(scene_dir, "method" if "method" in args.runs else "baseline", args, device)
     for _ in range(steps):
         trainer.train_step()
+    if "gsplat" in args.runs:
+        from gsplat import rasterization
+
+        from warpsky.model import sh_coefficients
+
+        p, v = trainer.model.params, trainer.view(trainer.train_ids[0])
+        with torch.no_grad():
+            rasterization(p["means"], p["quats"], p["scales"].exp(), torch.sigmoid(p["opacities"]),
+                          sh_coefficients(p, 3), v["viewmat"][None], v["K"][None], v["width"], v["height"],
+                          sh_degree=3, packed=False)
     StageClock(device).sync()
 
 
