@@ -1,12 +1,12 @@
-"""warpsky.signals.sigterm_handler: SIGTERM's handler for a while, then the one of before."""
+"""warpsky.signals.signal_handler: handlers for a while, then the ones of before."""
 
 import signal
 import threading
 
-from warpsky.signals import sigterm_handler
+from warpsky.signals import signal_handler
 
 
-def test_sigterm_handler_sets_and_restores():
+def test_signal_handler_sets_and_restores():
     def before(signum, frame):
         pass
 
@@ -15,11 +15,11 @@ def test_sigterm_handler_sets_and_restores():
 
     old = signal.signal(signal.SIGTERM, before)
     try:
-        with sigterm_handler(during):
+        with signal_handler(during, signal.SIGTERM):
             assert signal.getsignal(signal.SIGTERM) is during
         assert signal.getsignal(signal.SIGTERM) is before
 
-        @sigterm_handler(signal.SIG_DFL)
+        @signal_handler(signal.SIG_DFL, signal.SIGTERM)
         def inside():
             return signal.getsignal(signal.SIGTERM)
 

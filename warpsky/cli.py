@@ -29,7 +29,7 @@ import sys
 import traceback
 
 import warpsky
-from warpsky.signals import sigterm_handler
+from warpsky.signals import signal_handler
 
 #: sub-command modules under warpsky.commands, in the order ``--help`` lists them.
 COMMANDS = ["prepare", "synth", "train", "eval", "render", "export", "view"]
@@ -82,7 +82,7 @@ def _sigterm_raises():
     > 1), which sends SIGTERM to the other processes when one fails: they end at once."""
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         return contextlib.nullcontext()
-    return sigterm_handler(_terminated)
+    return signal_handler(_terminated, signal.SIGTERM)
 
 
 def one_line(exc: BaseException) -> str:

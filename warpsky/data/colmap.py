@@ -7,15 +7,17 @@ at +0.5 (COLMAP's convention too, so no shift is needed).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import signal
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
+
+from ..signals import signal_handler
 
 #: camera models that are already pinhole (no distortion to remove).
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
@@ -32,12 +34,10 @@ def import_pycolmap():
     ``timeout``, a batch scheduler's stop) with a C stack trace on stderr as if the process had
     crashed. SIGTERM gets back the handler it had before the import (by default: end quietly);
     the handler stays for the signals of real crashes (SIGSEGV, SIGABRT, ...), where its trace helps."""
-    first = "pycolmap" not in sys.modules
-    before = signal.getsignal(signal.SIGTERM)
-    import pycolmap
-
-    if first and before is not None and threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, before)
+    before = signal.getsignal(signal.SIGTERM)  # None: a handler that Python did not set
+    first = "pycolmap" not in sys.modules and before is not None
+    with signal_handler(before, signal.SIGTERM) if first else contextlib.nullcontext():
+        import pycolmap
     return pycolmap
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..signals import sigterm_handler
+from ..signals import signal_handler
 from .colmap import import_pycolmap
 from .scene import IMAGE_SUFFIXES
 
@@ -38,7 +38,7 @@ def list_photos(image_dir: str | os.PathLike) -> list[str]:
     return names
 
 
-@sigterm_handler(signal.SIG_DFL)  # SfM's C++ calls: see run_sfm's doc
+@signal_handler(signal.SIG_DFL, signal.SIGTERM)  # SfM's C++ calls: see run_sfm's doc
 def run_sfm(
     image_dir: str | os.PathLike,
     work_dir: str | os.PathLike,

@@ -24,6 +24,7 @@ from warpsky.eval import evaluate_views
 from warpsky.metrics import summarize
 from warpsky.png import save_png
 from warpsky.run_folder import RunDir, RunFolderError, load_checkpoint, open_scene, save_checkpoint
+from warpsky.signals import signal_handler
 from warpsky.skyio.color import srgb_to_linear
 from warpsky.skyio.files import write_preview_png
 
@@ -74,18 +75,15 @@ def write_sky_png(path: str | os.PathLike, cubemap: torch.Tensor) -> None:
 
 class _StopFlag:
     """Handlers of ``signals``: the first asks the loop to stop after the current step (the
-    checkpoint is written), a second one interrupts at once (KeyboardInterrupt)."""
+    checkpoint is written), a second one interrupts at once (KeyboardInterrupt). Off the main
+    thread the signals keep their handlers."""
 
     def __init__(self, signals: tuple[int, ...]):
         self.requested = False
-        self._signals = signals
-        self._previous: dict[int, object] = {}
+        self._handlers = signal_handler(self._handle, *signals)
 
     def __enter__(self):
-        try:
-            self._previous = {s: signal.signal(s, self._handle) for s in self._signals}
-        except ValueError:  # not the main thread: the signals keep their handlers
-            self._previous = {}
+        self._handlers.__enter__()
         return self
 
     def _handle(self, signum, frame):
@@ -94,8 +92,7 @@ class _StopFlag:
         self.requested = True
 
     def __exit__(self, *exc):
-        for s, previous in self._previous.items():
-            signal.signal(s, previous)
+        return self._handlers.__exit__(*exc)
 
 
 def stop_signals(world: World) -> tuple[int, ...]:
