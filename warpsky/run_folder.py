@@ -121,12 +121,12 @@ class RunDir:
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
 
-    def trim_metrics(self, step: int) -> int:
+    def trim_metrics(self, step: int) -> None:
         """Keep the rows of metrics.jsonl up to ``step`` (a resumed run's checkpoint), so that the
         steps it trains again are not logged twice; a line cut short by a killed process goes
-        too. Returns the number of lines dropped; rewrites the file (atomically) only then."""
+        too. The file is rewritten (atomically) only when a line goes."""
         if not self.metrics_path.is_file():
-            return 0
+            return
         lines = self.metrics_path.read_text(encoding="utf-8").splitlines()
         kept = []
         for line in lines:
@@ -138,7 +138,6 @@ class RunDir:
                 kept.append(line)
         if len(kept) < len(lines):
             write_text(self.metrics_path, "".join(f"{line}\n" for line in kept))
-        return len(lines) - len(kept)
 
 
 def read_config_file(path: str | os.PathLike) -> tuple[dict, RunConfig]:

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from . import colmap
 from ..atomic import atomic_dir, write_text
 from .scene import mask_name
-from .split import SplitError, check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
+from .split import check_split, read_nerfw_tsv, split_every_k, split_from_list, write_nerfw_tsv
 
 #: at most this many photos go on the contact sheet (evenly spaced over the scene).
 CONTACT_SHEET_PHOTOS = 16
@@ -102,10 +102,7 @@ def prepare_scene(
     split_tsv = read_nerfw_tsv(split) if isinstance(split, (str, os.PathLike)) else None
     if not isinstance(split, (int, str, os.PathLike)):
         split = list(split)
-        unknown = sorted(set(split) - set(list_photos(photo_folder(input_dir))))
-        if unknown:
-            raise SplitError(f"the test list names {len(unknown)} photos that are not in "
-                             f"{photo_folder(input_dir)}: {unknown[:5]}")
+        split_from_list(list_photos(photo_folder(input_dir)), split, str(photo_folder(input_dir)))  # before SfM
     summary: dict = {"input": str(input_dir), **({"segmentation": segmentation} if segmentation else {})}
     with atomic_dir(out_dir) as tmp:
         model_dir = find_model(input_dir)

@@ -79,12 +79,13 @@ def read_test_list(path: str | os.PathLike) -> list[str]:
     return names
 
 
-def split_from_list(names: Sequence[str], test_names: Iterable[str]) -> dict[str, str]:
-    """The photos named in ``test_names`` go to test, the others to train."""
+def split_from_list(names: Sequence[str], test_names: Iterable[str], where: str = "the scene") -> dict[str, str]:
+    """The photos named in ``test_names`` go to test, the others to train; SplitError when the
+    list names photos that are not among ``names`` (the photos of ``where``, for the message)."""
     test = set(test_names)
     unknown = sorted(test - set(names))
     if unknown:
-        raise SplitError(f"the test list names {len(unknown)} photos that are not in the scene: {unknown[:5]}")
+        raise SplitError(f"the test list names {len(unknown)} photos that are not in {where}: {unknown[:5]}")
     return {n: ("test" if n in test else "train") for n in sorted(names)}
 
 
