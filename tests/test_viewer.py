@@ -84,9 +84,10 @@ def test_run_scene_frames_match_the_baked_render(render_run):
 #: how long the frames must stop after a drag before the camera counts as at rest [s]. viser's
 #: camera controls ease the camera to where the drag left it (smooth damping) and send each
 #: step; the last ones move it by less than a pixel, and on a loaded machine, where the browser
-#: draws slowly, they can come more than a second apart. A frame taken before they end differs
-#: from a later one at the rounding (seen once in the full suite: 14 % of the pixels 1 level off
-#: where the same frame was expected), so the exact comparisons below wait for the camera first.
+#: draws slowly, they can come more than a second apart, so the exact comparisons below wait for
+#: the camera first. This is a suspected cause of a rare failure, not a proven one: on 2026-12-21
+#: the "predicted sky again" frame once came 1 level off in 14 % of its pixels, and after this
+#: wait was added a batch of test files failed here once more (not reproduced in 5 reruns).
 CAMERA_REST_S = 3.0
 
 
