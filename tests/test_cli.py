@@ -93,8 +93,7 @@ def test_first_line_of_train_says_device_and_preset(synth_scene, tmp_path, capsy
     assert cli.main(["train", str(synth_scene), "-o", str(tmp_path / "run"), "--iterations", "1", "--max-side", "24",
                      "--device", "cpu", "--quiet", "--no-auto"]) == 0
     first = capsys.readouterr().out.splitlines()[0]
-    assert first == ("device cpu (--device); networks eager (--compile auto: off on the CPU); preset balanced (no "
-                     "--preset; on the CPU: 96 px photos, 1,000 steps; "
+    assert first == ("device cpu (--device); preset balanced (no --preset; on the CPU: 96 px photos, 1,000 steps; "
                      "the 30,000-step default preset is for a GPU)")
     assert json.loads((tmp_path / "run" / "config.json").read_text())["preset"] == "balanced"
 

@@ -4,7 +4,6 @@ time goes; the table is appended to docs/benchmarks.md.
 
     python tools/bench_train.py SCENE --device cuda --max-side 626 --iterations 7000
     python tools/bench_train.py SCENE --device cpu --max-side 64 --iterations 50 --runs baseline method
-    python tools/bench_train.py SCENE --device cuda --max-side 626 --iterations 1000 --runs method compiled
 
 gsplat (CUDA only) comes from its PyPI wheel, JIT-built at first use as tools/bench_gsplat.py says;
 nothing of it is committed. Its loop here is gsplat's usual plain 3DGS: the same initial Gaussians
@@ -14,10 +13,6 @@ defaults but the schedule of warpsky's runs (both the 3DGS schedule scaled to th
 and 0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
 (``warpsky.losses.masked_dssim``: fused Warp kernels on CUDA, as gsplat's own trainer uses the
 fused-ssim package), so the comparison is of the rest of the step.
-
-The run ``compiled`` is the method with its networks compiled (``warpsky train --compile on``,
-``SkyAwareModel.compile_parts``); its first steps, which trace and generate the kernels, are timed
-apart, before its timed steps.
 
 A few steps of a throwaway trainer come first (Warp's kernels compiled or loaded, cuBLAS and cuDNN
 started). Each run then trains ``--iterations`` steps timed as a whole (it/s over the run, the photo
@@ -50,11 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_raster import machine_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNS = ("gsplat", "baseline", "method", "compiled")
-#: steps of each warpsky run before its timed loop: the compiled method's first steps trace and
-#: generate its kernels (timed apart, "compile seconds"); the other runs take them too, so that
-#: all follow one schedule
-COMPILE_STEPS = 5
+RUNS = ("gsplat", "baseline", "method")
 
 
 class StageClock:
@@ -110,7 +101,6 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
     import io
     import pstats
 
-    from torch.autograd import DeviceType
     from torch.profiler import ProfilerActivity, profile
 
     out = io.StringIO()
@@ -132,8 +122,7 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
     out.write(averages.table(sort_by="self_cpu_time_total", row_limit=top))
     if device.type == "cuda":
         out.write(averages.table(sort_by="self_device_time_total", row_limit=top))
-        # the kernels' and copies' own rows (the ops that launch them repeat their time)
-        device_ms = sum(e.self_device_time_total for e in averages if e.device_type != DeviceType.CPU) / 1e3 / steps
+        device_ms = sum(e.self_device_time_total for e in averages) / 1e3 / steps
         out.write(f"\ndevice time per step (all kernels and copies): {device_ms:.2f} ms\n")
         out.write(device_waits(step))
     return out.getvalue()
@@ -184,17 +173,16 @@ def reset_peak(device: torch.device) -> None:
 # ---------------------------------------------------------------------------------------- warpsky
 
 def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device):
-    """A warpsky Trainer of the ``default`` preset at the benchmark's size and length (``kind``
-    baseline, method, or compiled: the method with its networks compiled)."""
+    """A warpsky Trainer of the ``default`` preset at the benchmark's size and length."""
     from warpsky.config import as_baseline, preset, with_iterations
     from warpsky.run_folder import open_scene
     from warpsky.train.loop import Trainer
 
-    steps = COMPILE_STEPS + args.iterations + args.profile_steps + 2 * args.host_profile + 1
-    cfg = with_iterations(preset("default"), steps).replace(max_side=args.max_side, seed=args.seed)
+    cfg = with_iterations(preset("default"), args.iterations + args.profile_steps + 2 * args.host_profile + 1)
+    cfg = cfg.replace(max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
-    return Trainer(open_scene(scene_dir, cfg), cfg, device, compile=kind == "compiled")
+    return Trainer(open_scene(scene_dir, cfg), cfg, device)
 
 
 def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
@@ -247,13 +235,9 @@ def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None
 
 def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     trainer = warpsky_trainer(scene_dir, kind, args, device)
-    clock = StageClock(device)
-    t0 = time.perf_counter()
-    for _ in range(COMPILE_STEPS):  # every run, so that all follow one schedule
-        trainer.train_step()
-    clock.sync()
-    compile_seconds = time.perf_counter() - t0
     reset_peak(device)
+    clock = StageClock(device)
+    clock.sync()
     t0 = time.perf_counter()
     for _ in range(args.iterations):
         trainer.train_step()
@@ -264,10 +248,8 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     if args.host_profile:
         print(f"host profile, warpsky {kind}:\n" + host_profile(trainer.train_step, args.host_profile, device), flush=True)
     scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
-    name = "warpsky method, compiled" if kind == "compiled" else f"warpsky {kind}"
-    return dict(run=name, seconds=seconds, its=args.iterations / seconds, peak=peak,
-                gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores,
-                compile_seconds=compile_seconds if kind == "compiled" else None)
+    return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
+                gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)
 
 
 # ----------------------------------------------------------------------------------------- gsplat
@@ -363,8 +345,6 @@ def report(rows: list[dict], header: str) -> str:
         quality = (f"{sc['psnr']:.2f} / {sc['psnr_half']:.2f} | {sc['ssim']:.3f}") if sc else "- | -"
         lines.append(f"| {r['run']} | {r['steps']:,} | {r['seconds']:.1f} | {r['its']:.1f} | {peak} | {r['gaussians']:,} "
                      f"| {quality} |")
-    lines += [f"\n{r['run']}: its first {COMPILE_STEPS} steps (tracing and code generation) took "
-              f"{r['compile_seconds']:.1f} s, before its timed steps" for r in rows if r.get("compile_seconds") is not None]
     stages = [k for k in dict.fromkeys(k for r in rows for k in r["stages"]) if k not in ("other", "step")]
     lines += ["", "Median ms per stage of the profiled steps (synchronised after each stage; a stage's calls "
               "within a step add up; other: the step's host work outside the stages):", "",

@@ -78,14 +78,10 @@ def register(subparsers) -> None:
                    "opacity-reset and SH schedule is scaled alike, as gsplat does; flags still set any of it; with "
                    "--config the file's schedule stays; with --resume: the new total, the schedule kept)")
     add_device_option(p)
-    p.add_argument("--compile", choices=["auto", "on", "off"], default="auto",
-                   help="run the networks' pure-torch parts through torch.compile (fused kernels, fewer launches; "
-                   "the first steps take longer while it compiles); auto: on CUDA where Triton is installed "
-                   "(default auto)")
     p.add_argument("--baseline", action="store_true", help="plain 3DGS: no appearance, no sky, no masks")
     p.add_argument("--ablation", choices=sorted(ABLATIONS), help="switch one part of the method off (default full)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint "
-                   "(its config.json; only --iterations, --device, --compile, --tensorboard and --quiet apply)")
+                   "(its config.json; only --iterations, --device, --tensorboard and --quiet apply)")
     p.add_argument("--tensorboard", action="store_true",
                    help="also log losses, PSNR, Gaussian count and previews to RUN_DIR/tensorboard (needs "
                    "pip install 'warpsky[tensorboard]')")
@@ -142,20 +138,6 @@ def starting_config(args, device: str):
     return config.preset(name), name, why, args.scene
 
 
-def choose_compile(requested: str, device: str) -> tuple[bool, str]:
-    """(whether the networks run compiled, why) for ``--compile`` on ``device``: on and off as
-    asked, auto on CUDA where Triton (torch.compile's GPU code generator) is installed."""
-    if requested != "auto":
-        return requested == "on", f"--compile {requested}"
-    if not device.startswith("cuda"):
-        return False, "--compile auto: off on the CPU"
-    import importlib.util
-
-    if importlib.util.find_spec("triton") is None:
-        return False, "--compile auto: off, Triton is not installed"
-    return True, "--compile auto: on CUDA with Triton"
-
-
 def run(args) -> int:
     from warpsky import config
     from warpsky.train.driver import train
@@ -164,9 +146,7 @@ def run(args) -> int:
     onoff = {"on": True, "off": False, None: None}
     choices = {"sky_module": onoff[args.sky], "appearance": onoff[args.appearance_model],
                "sh_degree": args.sh_degree, "cubemap_size": args.cubemap_size, "cap_max": args.cap_max}
-    compiled, compile_reason = choose_compile(args.compile, args.device)
-    device_line = (f"device {args.device} ({args.device_reason}); networks "
-                   f"{'compiled' if compiled else 'eager'} ({compile_reason})")
+    device_line = f"device {args.device} ({args.device_reason})"
     cfg = preset = None
     if args.resume:
         ignored = [flag_name(k) for k in settings] + [
@@ -175,7 +155,7 @@ def run(args) -> int:
         ignored += [CHOICE_FLAGS[k] for k, v in choices.items() if v is not None]
         if ignored:
             raise ValueError(f"--resume continues {args.out} as its config.json says; {', '.join(ignored)} would not "
-                             "apply (only --iterations, --device, --compile, --tensorboard and --quiet do)")
+                             "apply (only --iterations, --device, --tensorboard and --quiet do)")
         print(f"{device_line}; resuming {args.out} with its config.json")
     else:
         from warpsky.run_folder import RunDir
@@ -205,7 +185,7 @@ def run(args) -> int:
             cfg = config.with_choices(cfg, choices)
     trainer, interrupted = train(args.scene, args.out, cfg, preset=preset, device=args.device,
                                  resume=args.resume, iterations=args.iterations, progress=not args.quiet,
-                                 tensorboard=args.tensorboard, compile=compiled)
+                                 tensorboard=args.tensorboard)
     state = "interrupted" if interrupted else "finished"
     print(f"{state} at step {trainer.step} ({trainer.train_seconds:.0f} s, {trainer.model.num_gaussians} Gaussians); "
           f"checkpoint {args.out}/checkpoints/last.pt" + ("; continue with --resume" if interrupted else ""))

@@ -40,7 +40,8 @@ from torch import nn
 from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
 
-from .appearance import AppearanceMLP, affine_colors, baked_appearance, init_gaussian_features, positional_encoding
+from .appearance import (AppearanceMLP, affine_colors, bake_residual, dc_colors, init_gaussian_features,
+                         positional_encoding)
 from .compose import LearnedBackground, compose_sky, pixel_ray_directions
 from .encoders import FineSkyEncoder, PhotoEncoder
 from .encoding import encoding_dim
@@ -61,7 +62,6 @@ __all__ = [
     "colour_fit",
     "sky_gain",
     "sky_level_error",
-    "sky_match",
 ]
 
 #: sky pixels at which the matched gain counts half (fewer: it shrinks towards 1)...
@@ -80,7 +80,8 @@ FIT_OFFSET_RANGE = (-0.5, 0.5)
 def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
               sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(photo's sum [B, 3], predicted's sum [B, 3], pixel count n [B, 1]) over the pixels of
-    ``sky_mask`` [B, H, W], for :func:`sky_match`; in the autograd graph of ``predicted``."""
+    ``sky_mask`` [B, H, W], shared by :func:`sky_gain` and :func:`sky_level_error`; in the
+    autograd graph of ``predicted``."""
     w = sky_mask.to(photo.dtype)[..., None]
     return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
 
@@ -90,15 +91,16 @@ def _trust(n: torch.Tensor) -> torch.Tensor:
     return n / (n + GAIN_HALF_PIXELS)
 
 
-def sky_match(photo: torch.Tensor, predicted: torch.Tensor,
-              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(:func:`sky_gain` [B, 3], no gradient; :func:`sky_level_error` [B], differentiable in
-    ``predicted``) from one pass over the pixels (arguments as there)."""
-    photo_sum, predicted_sum, n = _sky_sums(photo, predicted, sky_mask)
-    ratio = photo_sum.detach() / predicted_sum.detach().clamp_min(1e-6)
-    gain = (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
+def _gain_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """:func:`sky_gain` from :func:`_sky_sums`."""
+    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
+    return (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
+
+
+def _level_error_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """:func:`sky_level_error` from :func:`_sky_sums`."""
     log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
-    return gain, _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
+    return _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -107,7 +109,7 @@ def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tenso
     [B, H, W, 3]: the ratio of the two sums, shrunk towards 1 as n / (n + GAIN_HALF_PIXELS) for n
     sky pixels (1 when there are none) and clamped to GAIN_RANGE. No gradient flows through it."""
     with torch.no_grad():
-        return sky_match(photo, predicted, sky_mask)[0]
+        return _gain_of(*_sky_sums(photo, predicted, sky_mask))
 
 
 def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -123,7 +125,7 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     away from the photometric loss, so without this term nothing holds the neural sky's level,
     and on the statue it drifted to the sigmoid's saturation (a flat white sky that the gain
     coloured, then black, where the gain's clamp at 8 lost the sky; docs/results.md)."""
-    return sky_match(photo, predicted, sky_mask)[1]
+    return _level_error_of(*_sky_sums(photo, predicted, sky_mask))
 
 
 def _floored_log(x: torch.Tensor) -> torch.Tensor:
@@ -213,7 +215,6 @@ class SkyAwareModel(nn.Module):
         )
         # registered last: checkpoints from before it list the other parameters in the same order
         self.background = None if cfg.sky_module else LearnedBackground(E if cfg.appearance_model else 0)
-        self._sky_match, self._bake = sky_match, baked_appearance  # compile_parts swaps in compiled forms
 
     def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor,
                static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -277,25 +278,9 @@ class SkyAwareModel(nn.Module):
         raw = self.sky(l_s)
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
                                                 validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
-        gain, level = self._sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
-        return self._compose(l_s, l_b, raw, gain, level)
-
-    def compile_parts(self, backend: str = "inductor") -> None:
-        """Compile (``torch.compile``, in place) the pure-torch parts that training runs on every
-        step: the photo encoders, the neural sky, the fine sky encoder (the modules' own
-        ``compile``, which keeps their state-dict keys), the appearance MLP's bake and the sky
-        colour match's sums. The Warp lookups between them stay eager, outside every compiled
-        region. The results are those of eager execution to float rounding; the first calls (and
-        the first under ``no_grad``) trace and generate kernels (seconds to a minute); later calls
-        launch a few fused kernels instead of dozens of small ones. ``backend``: torch.compile's."""
-        # sizes that change (the photo's, the Gaussian count) are symbolic from the first trace,
-        # so that neither a new photo size nor a refine compiles again; the skies' are fixed
-        for part, dynamic in ((self.building_encoder, True), (self.sky_encoder, True), (self.sky, False),
-                              (self.fine_sky, False), (self.background, False)):
-            if part is not None:
-                part.compile(backend=backend, dynamic=dynamic)
-        self._sky_match = torch.compile(sky_match, backend=backend, dynamic=True)
-        self._bake = torch.compile(baked_appearance, backend=backend, dynamic=True)
+        photo_sum, predicted_sum, n = _sky_sums(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
+        return self._compose(l_s, l_b, raw, _gain_of(photo_sum.detach(), predicted_sum.detach(), n),
+                             _level_error_of(photo_sum, predicted_sum, n))
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
@@ -309,9 +294,7 @@ class SkyAwareModel(nn.Module):
         if self.appearance_mlp is None:
             return sh
         code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
-        # F as a view, not the Parameter: torch.compile keeps a Parameter's sizes static, and the
-        # Gaussian count changes at every refine
-        baked = self._bake(self.appearance_mlp, sh, features.view_as(features) if features is not None else None, code)
+        baked = bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
         if appearance.colour_gain is None:
             return baked
         return affine_colors(baked, appearance.colour_gain[index], appearance.colour_offset[index])

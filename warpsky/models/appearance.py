@@ -53,13 +53,6 @@ def affine_colors(sh_or_colors: torch.Tensor, gain: torch.Tensor, offset: torch.
     return bake_residual(sh_or_colors * gain, shift)
 
 
-def baked_appearance(mlp: AppearanceMLP, sh_or_colors: torch.Tensor, features: torch.Tensor | None,
-                     image_code: torch.Tensor) -> torch.Tensor:
-    """``sh_or_colors`` (SH [N, K, 3] or colours [N, 3]) with ``mlp``'s colour residual of its DC
-    colours, the features F [N, D] (or None) and the image code baked in (:func:`bake_residual`)."""
-    return bake_residual(sh_or_colors, mlp(dc_colors(sh_or_colors), features, image_code))
-
-
 class AppearanceMLP(nn.Module):
     """(DC colour [N, 3], F [N, feature_dim] or None, image code [image_dim]) -> residual [N, 3].
 

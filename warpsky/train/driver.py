@@ -105,13 +105,12 @@ def stop_signals(world: World) -> tuple[int, ...]:
 
 def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: RunConfig | None = None,
           preset: str = "custom", device: str = "cpu", resume: bool = False, iterations: int | None = None,
-          progress: bool = True, tensorboard: bool = False, compile: bool = False) -> tuple[Trainer, bool]:
+          progress: bool = True, tensorboard: bool = False) -> tuple[Trainer, bool]:
     """Train a new run (``cfg`` into the new folder ``run_dir``) or, with ``resume``, continue the
     run in ``run_dir`` from its last checkpoint (its config.json; ``iterations`` may extend it).
     A new run's folder gets its config.json only once the scene and the trainer are ready; when
     they fail, nothing is left behind (:meth:`RunDir.creating`). ``tensorboard``: also log to
-    ``run_dir/tensorboard`` (:mod:`warpsky.train.tensorboard`). ``compile``: the networks run
-    compiled (:class:`~warpsky.train.loop.Trainer`). Returns the trainer and whether
+    ``run_dir/tensorboard`` (:mod:`warpsky.train.tensorboard`). Returns the trainer and whether
     Ctrl-C (or SIGTERM, :func:`stop_signals`) stopped it early. Under ``torchrun``: this process's part of a distributed run (module
     doc; ``device`` cuda becomes cuda:LOCAL_RANK); rank 0 alone writes."""
     world, device = world_from_env(device)
@@ -119,7 +118,7 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
     if not world.is_main:
         world.barrier()  # rank 0 prepares the run folder (and the scene's caches) first
     trainer, board = _open_trainer(run, scene_dir, cfg, preset, device, resume, iterations, world,
-                                   tensorboard and world.is_main, compile)
+                                   tensorboard and world.is_main)
     if world.is_main:
         world.barrier()
     try:
@@ -135,7 +134,7 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
 
 def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConfig | None, preset: str, device: str,
                   resume: bool, iterations: int | None, world: World,
-                  tensorboard: bool, compile: bool) -> tuple[Trainer, TensorBoardLog | None]:
+                  tensorboard: bool) -> tuple[Trainer, TensorBoardLog | None]:
     """The run's Trainer, restored from its checkpoint when resuming, and its TensorBoard log
     when asked for; rank 0 writes config.json (a new run's, once both are ready, or the new
     total of a resumed one)."""
@@ -151,7 +150,7 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
             cfg = cfg.replace(iterations=iterations)
             if world.is_main:
                 run.write_config(scene_dir, cfg, preset, device)
-        trainer = Trainer(run.open_scene(meta, cfg), cfg, device, world, compile)
+        trainer = Trainer(run.open_scene(meta, cfg), cfg, device, world)
         trainer.load_state_dict(load_checkpoint(run.checkpoint_path, cfg))
         if world.is_main:
             run.trim_metrics(trainer.step)
@@ -162,7 +161,7 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
         cfg = cfg.replace(iterations=iterations)
     world.share(cfg.train.batch_size)  # fail on a bad batch before creating the run
     with run.creating(scene_dir, cfg, preset, device) if world.is_main else contextlib.nullcontext():
-        return Trainer(open_scene(scene_dir, cfg, run.root / "undistorted"), cfg, device, world, compile), board()
+        return Trainer(open_scene(scene_dir, cfg, run.root / "undistorted"), cfg, device, world), board()
 
 
 def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,

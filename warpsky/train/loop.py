@@ -57,13 +57,10 @@ class Trainer:
     ``scene`` is a loaded :class:`~warpsky.data.Scene` (views at training size), ``cfg`` the run
     configuration. Photos stay on the host as bytes and reach ``device`` a view at a time
     (:class:`~warpsky.train.photos.PhotoStore`). ``world``: this process's place in a
-    distributed run (:mod:`warpsky.train.distributed`; default: the only process). ``compile``:
-    the networks' pure-torch parts run compiled (:meth:`SkyAwareModel.compile_parts
-    <warpsky.models.SkyAwareModel.compile_parts>`; the plain baseline has none).
+    distributed run (:mod:`warpsky.train.distributed`; default: the only process).
     """
 
-    def __init__(self, scene: Scene, cfg: RunConfig, device: str | torch.device = "cpu", world: World = World(),
-                 compile: bool = False):
+    def __init__(self, scene: Scene, cfg: RunConfig, device: str | torch.device = "cpu", world: World = World()):
         self.scene, self.cfg, self.device, self.world = scene, cfg, torch.device(device), world
         t = cfg.train
         self.share = world.share(t.batch_size)  # this process's slots of each step's batch
@@ -84,8 +81,6 @@ class Trainer:
                              "off turn it off too (warpsky.config.with_choices does both)")
         torch.manual_seed(t.seed)  # network initialisation
         networks = None if t.baseline else SkyAwareModel(cfg.model).to(self.device)
-        if compile and networks is not None:
-            networks.compile_parts()
         self.extent = training_extent(scene)
         points = scene.points.to(self.device)
         features = networks.init_features(points) if networks is not None else None
