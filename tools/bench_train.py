@@ -101,6 +101,7 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
     import io
     import pstats
 
+    from torch.autograd import DeviceType
     from torch.profiler import ProfilerActivity, profile
 
     out = io.StringIO()
@@ -122,7 +123,8 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
     out.write(averages.table(sort_by="self_cpu_time_total", row_limit=top))
     if device.type == "cuda":
         out.write(averages.table(sort_by="self_device_time_total", row_limit=top))
-        device_ms = sum(e.self_device_time_total for e in averages) / 1e3 / steps
+        # the kernels' and copies' own rows (the ops that launch them repeat their time)
+        device_ms = sum(e.self_device_time_total for e in averages if e.device_type != DeviceType.CPU) / 1e3 / steps
         out.write(f"\ndevice time per step (all kernels and copies): {device_ms:.2f} ms\n")
         out.write(device_waits(step))
     return out.getvalue()

@@ -62,6 +62,7 @@ __all__ = [
     "colour_fit",
     "sky_gain",
     "sky_level_error",
+    "sky_match",
 ]
 
 #: sky pixels at which the matched gain counts half (fewer: it shrinks towards 1)...
@@ -80,8 +81,7 @@ FIT_OFFSET_RANGE = (-0.5, 0.5)
 def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
               sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(photo's sum [B, 3], predicted's sum [B, 3], pixel count n [B, 1]) over the pixels of
-    ``sky_mask`` [B, H, W], shared by :func:`sky_gain` and :func:`sky_level_error`; in the
-    autograd graph of ``predicted``."""
+    ``sky_mask`` [B, H, W], for :func:`sky_match`; in the autograd graph of ``predicted``."""
     w = sky_mask.to(photo.dtype)[..., None]
     return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
 
@@ -91,16 +91,15 @@ def _trust(n: torch.Tensor) -> torch.Tensor:
     return n / (n + GAIN_HALF_PIXELS)
 
 
-def _gain_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-    """:func:`sky_gain` from :func:`_sky_sums`."""
-    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
-    return (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
-
-
-def _level_error_of(photo_sum: torch.Tensor, predicted_sum: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-    """:func:`sky_level_error` from :func:`_sky_sums`."""
+def sky_match(photo: torch.Tensor, predicted: torch.Tensor,
+              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(:func:`sky_gain` [B, 3], no gradient; :func:`sky_level_error` [B], differentiable in
+    ``predicted``) from one pass over the pixels (arguments as there)."""
+    photo_sum, predicted_sum, n = _sky_sums(photo, predicted, sky_mask)
+    ratio = photo_sum.detach() / predicted_sum.detach().clamp_min(1e-6)
+    gain = (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
     log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
-    return _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
+    return gain, _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -109,7 +108,7 @@ def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tenso
     [B, H, W, 3]: the ratio of the two sums, shrunk towards 1 as n / (n + GAIN_HALF_PIXELS) for n
     sky pixels (1 when there are none) and clamped to GAIN_RANGE. No gradient flows through it."""
     with torch.no_grad():
-        return _gain_of(*_sky_sums(photo, predicted, sky_mask))
+        return sky_match(photo, predicted, sky_mask)[0]
 
 
 def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -125,7 +124,7 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     away from the photometric loss, so without this term nothing holds the neural sky's level,
     and on the statue it drifted to the sigmoid's saturation (a flat white sky that the gain
     coloured, then black, where the gain's clamp at 8 lost the sky; docs/results.md)."""
-    return _level_error_of(*_sky_sums(photo, predicted, sky_mask))
+    return sky_match(photo, predicted, sky_mask)[1]
 
 
 def _floored_log(x: torch.Tensor) -> torch.Tensor:
@@ -278,9 +277,8 @@ class SkyAwareModel(nn.Module):
         raw = self.sky(l_s)
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
                                                 validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
-        photo_sum, predicted_sum, n = _sky_sums(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
-        return self._compose(l_s, l_b, raw, _gain_of(photo_sum.detach(), predicted_sum.detach(), n),
-                             _level_error_of(photo_sum, predicted_sum, n))
+        gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
+        return self._compose(l_s, l_b, raw, gain, level)
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
