@@ -85,9 +85,12 @@ def test_run_scene_frames_match_the_baked_render(render_run):
 #: camera controls ease the camera to where the drag left it (smooth damping) and send each
 #: step; the last ones move it by less than a pixel, and on a loaded machine, where the browser
 #: draws slowly, they can come more than a second apart, so the exact comparisons below wait for
-#: the camera first. This is a suspected cause of a rare failure, not a proven one: on 2026-12-21
-#: the "predicted sky again" frame once came 1 level off in 14 % of its pixels, and after this
-#: wait was added a batch of test files failed here once more (not reproduced in 5 reruns).
+#: the camera first. This wait does not cure a rare failure of the "predicted sky again"
+#: comparison, whose cause is not known: 1 level off in 14 % of the pixels, seen three times on
+#: 2026-12-21, the last in 1 of 22 runs of this test alone with the wait in place. The server's
+#: frames are not the cause as far as was checked: 20 renders of one appearance and camera, in
+#: the main thread and a worker, were bit-identical. What the browser shows of the same JPEG is
+#: the suspect left; not proven.
 CAMERA_REST_S = 3.0
 
 
