@@ -84,18 +84,42 @@ def test_run_scene_frames_match_the_baked_render(render_run):
 #: how long the frames must stop after a drag before the camera counts as at rest [s]. viser's
 #: camera controls ease the camera to where the drag left it (smooth damping) and send each
 #: step; the last ones move it by less than a pixel, and on a loaded machine, where the browser
-#: draws slowly, they can come more than a second apart, so the exact comparisons below wait for
-#: the camera first. This wait does not cure a rare failure of the "predicted sky again"
-#: comparison, whose cause is not known: 1 level off in 14 % of the pixels, seen three times on
-#: 2026-12-21, the last in 1 of 22 runs of this test alone with the wait in place. The server's
-#: frames are not the cause as far as was checked: 20 renders of one appearance and camera, in
-#: the main thread and a worker, were bit-identical. What the browser shows of the same JPEG is
-#: the suspect left; not proven.
+#: draws slowly, they can come more than a second apart, so the comparisons below wait for the
+#: camera first.
 CAMERA_REST_S = 3.0
 
 
 def mean_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a.astype(np.float64) - b).mean())
+
+
+def test_switching_the_sky_back_gives_the_same_frame(render_run, tmp_path):
+    """The viewer's sequence of the browser test (the A-to-B mix, an explicit sky, the mix again),
+    on the server side: the frame comes back bit for bit, and the explicit sky changed it."""
+    sky = tmp_path / "sky.exr"
+    write_cubemap(sky, np.full((6, 3, 8, 8), 0.8, np.float32), layout="cross")
+    scene, run = RunScene(render_run), open_run(render_run)
+    v = run.scene.views[0]
+    a, b = (scene.photo(run.scene.views[i].image_path) for i in (1, 2))
+
+    def frame(appearance):
+        return scene.render(scene.bake(appearance), v.viewmat.numpy(), v.K.numpy(), v.width, v.height)
+
+    mixed = frame(scene.mix(a, b, 0.5))
+    skied = frame(scene.with_sky(scene.mix(a, b, 0.5), scene.load_cubemap(sky)))
+    assert mean_diff(skied, mixed) > 5
+    np.testing.assert_array_equal(frame(scene.mix(a, b, 0.5)), mixed)
+
+
+# Why "predicted sky again" is compared to 1 level and not exactly: on 2026-12-21 it came 1
+# level off in 14.2 % of the pixels in 2 of 23 runs (one a fresh clone's CI run), both times with
+# the same 76,708 mismatched values at the same places (the first at columns 79, 99, 119 of the
+# top row: every 20 canvas pixels, an 8-pixel JPEG block of the 320 x 180 frame drawn 2.5x
+# larger). A fixed second image, not noise: not the camera (which would move the pattern) and not the
+# server, whose frames of that sequence (mix, explicit sky, mix again) are bit-identical
+# (test_switching_the_sky_back_gives_the_same_frame; and 20 renders in the main thread and a
+# worker were too). So the browser shows the same JPEG frame in one of two decodings (which of
+# Chromium's decoding paths, not established), 1 level apart.
 
 
 @pytest.fixture
@@ -161,7 +185,11 @@ def test_viewer_in_a_browser(render_run, chromium, tmp_path):
 
         vb.choose(page, "Sky", "predicted")
         n = vb.wait_for_frames(page, after=n)
-        np.testing.assert_array_equal(vb.canvas_shot(page), mixed)
+        again = vb.canvas_shot(page)
+        # the server sends the same frame again (bit-identical: test_switching_the_sky_back_...),
+        # which the browser shows in one of two decodings (the comment above the chromium fixture)
+        assert np.abs(again.astype(np.int16) - mixed).max() <= 1, "switching the sky back did not give the frame back"
+        assert mean_diff(again, mixed) < 0.05 * mean_diff(skied, mixed)
 
         page.locator("input[type=file]").set_input_files(str(run.scene.views[2].image_path))
         n = vb.wait_for_frames(page, after=n)
