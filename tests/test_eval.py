@@ -202,6 +202,12 @@ def test_eval_at_another_image_size(tiny_run, capsys):
         assert row["psnr"] == pytest.approx(psnr(pred, truth), rel=1e-6)
     full = evaluate_run(tiny_run, with_lpips=False, max_side=0)  # the generated photos' own size
     assert full["image_size"] == [64, 48] and (tiny_run / "eval_full_size.json").is_file()
+    # a side above the photos' own: no photo is enlarged, so that is the full-size report
+    (tiny_run / "eval_full_size.json").unlink()
+    above = evaluate_run(tiny_run, with_lpips=False, max_side=500)
+    assert above["image_size"] == [64, 48] and above["max_side"] == 0 and not (tiny_run / "eval_at500.json").exists()
+    written = json.loads((tiny_run / "eval_full_size.json").read_text())["rows"]
+    assert [r["psnr"] for r in written] == [r["psnr"] for r in full["rows"]]
     with pytest.raises(ValueError, match="max_side"):
         open_run(tiny_run, max_side=-1)
     fails(["eval", str(tiny_run), "--no-lpips", "--max-side", "-5"], "--max-side must be >= 0 (0: full size), got -5")

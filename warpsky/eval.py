@@ -20,7 +20,7 @@ import torch
 from tqdm import tqdm
 
 from warpsky.atomic import atomic_target
-from warpsky.data.images import load_image
+from warpsky.data.images import image_size, load_image
 from warpsky.diagnostics import REGIONS, error_split
 from warpsky.metrics import Metric, lpips_metric, psnr, ssim, summarize
 from warpsky.model import SplatModel, open_run
@@ -120,14 +120,18 @@ def evaluate_run(run_dir: str | os.PathLike, device: str = "cpu", half: bool = F
     False: without the building colour match (:func:`evaluate_views`), written to
     ``eval*_no_colour_match.json`` so that the main report stays. ``max_side`` [px]: render and
     score at photos of that longer side instead of the training size (0: full size;
-    :func:`warpsky.model.open_run`), written to ``eval*_at{max_side}.json`` (``eval*_full_size.json``); the report's ``image_size`` is (width, height) of the
-    first photo (the whole photo, whichever protocol)."""
+    :func:`warpsky.model.open_run`), written to ``eval*_at{max_side}.json`` (``eval*_full_size.json``,
+    also for a ``max_side`` no photo exceeds, since none is enlarged: the report's ``max_side`` is
+    then 0); the report's ``image_size`` is (width, height) of the first photo (the whole photo,
+    whichever protocol)."""
     if max_side is not None and max_side < 0:
         raise ValueError(f"--max-side must be >= 0 (0: full size), got {max_side}")
     run = open_run(run_dir, device, max_side)
     ids = run.scene.indices(split)
     if not ids:
         raise ValueError(f"the scene of {run.root} has no {split} photos to evaluate")
+    if max_side and all(max(image_size(run.scene.views[i].image_path)) <= max_side for i in ids):
+        max_side = 0  # photos are never enlarged: that is their full size
     model = run.model
     lpips, note = lpips_metric(model.device) if with_lpips else (None, "LPIPS not computed (--no-lpips)")
     evaluate_views(model, [run.view(ids[0])], run.scene.root, half, target, colour_match=colour_match)  # warm-up

@@ -26,7 +26,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
                    help="render and score at photos of this longer side [px] instead of the training size (a common "
                         "size for runs trained at different sizes; 0: full size; photos are never enlarged); writes "
-                        "eval*_atPX.json (eval*_full_size.json)")
+                        "eval*_atPX.json (eval*_full_size.json for 0 and for a PX that no photo exceeds)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
