@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from warpsky.config import ModelConfig, RunConfig, with_ablation
-from warpsky.models import LearnedBackground, SkyAwareModel, compose_sky, positional_encoding
+from warpsky.models import LearnedBackground, NeuralSky, SkyAwareModel, compose_sky, positional_encoding
 from warpsky.models.appearance import SH_C0, bake_residual, dc_colors, init_gaussian_features
 
 SMALL = ModelConfig(
@@ -140,6 +140,35 @@ def test_no_implicit_cubemap_uses_directions():
     a = m(*inputs())
     assert a.sky_cubemap.shape == (1, 6, 3, 8, 8)
     assert not torch.allclose(a.sky_cubemap[0, 0], a.sky_cubemap[0, 1])  # depends on direction
+
+
+@pytest.mark.parametrize("implicit", [True, False])
+def test_neural_sky_is_its_1x1_convolutions(implicit):
+    """The neural sky's texel-major matrix products are its layers as 1x1 convolutions over the
+    cubemap (float64, two images), in value and in every parameter's gradient."""
+    torch.manual_seed(0)
+    sky = NeuralSky(embedding_dim=5, channels=3, size=6, hidden=7, implicit_cubemap=implicit).double()
+    l_s = torch.randn(2, 5, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(2, 6, 3, 6, 6, dtype=torch.float64)
+
+    def as_convolutions():
+        texel = sky.texel_in(sky.texel_inputs()).unsqueeze(0) + sky.embedding_in(l_s)[:, None, :, None, None]
+        return sky.body(texel.reshape(12, -1, 6, 6)).reshape(2, 6, 3, 6, 6)
+
+    grads = []
+    for f in (sky, as_convolutions):
+        out = f(l_s) if f is sky else f()
+        sky.zero_grad()
+        l_s.grad = None
+        (out * weights).sum().backward()
+        grads.append((out.detach(), l_s.grad.clone(), {n: p.grad.clone() for n, p in sky.named_parameters()}))
+    (out, g_l, g_p), (ref, ref_l, ref_p) = grads
+    assert out.shape == (2, 6, 3, 6, 6)
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(g_l, ref_l, rtol=1e-12, atol=1e-14)
+    assert g_p.keys() == ref_p.keys()
+    for name in ref_p:
+        torch.testing.assert_close(g_p[name], ref_p[name], rtol=1e-12, atol=1e-14, msg=name)
 
 
 def test_fine_sky_encoder_switch():
