@@ -13,6 +13,7 @@ import os
 import signal
 from pathlib import Path
 
+import torch.distributed
 from torch.distributed.elastic.multiprocessing.errors import record
 
 from warpsky.config import RunConfig
@@ -45,6 +46,8 @@ def main() -> None:
     Trainer.train_step = step
     cfg = None if args.resume else RunConfig.from_json(Path(args.config).read_text())
     train(None if args.resume else args.scene, args.run, cfg, resume=args.resume, progress=False)
+    # the run left its process group (World.close): no gloo thread outlives the interpreter
+    assert not torch.distributed.is_initialized(), "train() returned with the process group still open"
 
 
 if __name__ == "__main__":

@@ -43,6 +43,15 @@ class World:
         """Whether this process writes checkpoints, metrics, previews and evaluations."""
         return self.rank == 0
 
+    def close(self) -> None:
+        """Leave the process group (nothing for one process), so that its threads end before the
+        interpreter does. Left to the interpreter's exit, gloo's worker thread can free a finished
+        all-reduce's tensors while Python finalises, which aborts the process (SIGABRT in
+        pybind11's GIL acquire, under torchrun: seen once in tests/test_train_distributed.py on
+        2026-12-21, after a Ctrl-C stop)."""
+        if self.size > 1 and dist.is_initialized():
+            dist.destroy_process_group()
+
     def share(self, batch: int) -> slice:
         """The slots of a global batch of ``batch`` photos that this process renders."""
         if batch % self.size:

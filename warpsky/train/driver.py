@@ -114,22 +114,25 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
     Ctrl-C (or SIGTERM, :func:`stop_signals`) stopped it early. Under ``torchrun``: this process's part of a distributed run (module
     doc; ``device`` cuda becomes cuda:LOCAL_RANK); rank 0 alone writes."""
     world, device = world_from_env(device)
-    run = RunDir(run_dir)
-    if not world.is_main:
-        world.barrier()  # rank 0 prepares the run folder (and the scene's caches) first
-    trainer, board = _open_trainer(run, scene_dir, cfg, preset, device, resume, iterations, world,
-                                   tensorboard and world.is_main)
-    if world.is_main:
-        world.barrier()
     try:
-        return _train_loop(trainer, run, trainer.cfg, progress, board)
-    except BaseException as exc:
-        if world.size > 1:
-            exc.add_note(f"(in training process {world.rank} of {world.size}; torchrun stops the others)")
-        raise
+        run = RunDir(run_dir)
+        if not world.is_main:
+            world.barrier()  # rank 0 prepares the run folder (and the scene's caches) first
+        trainer, board = _open_trainer(run, scene_dir, cfg, preset, device, resume, iterations, world,
+                                       tensorboard and world.is_main)
+        if world.is_main:
+            world.barrier()
+        try:
+            return _train_loop(trainer, run, trainer.cfg, progress, board)
+        except BaseException as exc:
+            if world.size > 1:
+                exc.add_note(f"(in training process {world.rank} of {world.size}; torchrun stops the others)")
+            raise
+        finally:
+            if board is not None:
+                board.close()
     finally:
-        if board is not None:
-            board.close()
+        world.close()
 
 
 def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConfig | None, preset: str, device: str,
