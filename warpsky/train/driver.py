@@ -114,7 +114,7 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
     Ctrl-C (or SIGTERM, :func:`stop_signals`) stopped it early. Under ``torchrun``: this process's part of a distributed run (module
     doc; ``device`` cuda becomes cuda:LOCAL_RANK); rank 0 alone writes."""
     world, device = world_from_env(device)
-    try:
+    with contextlib.closing(world):  # the process group goes before the interpreter does
         run = RunDir(run_dir)
         if not world.is_main:
             world.barrier()  # rank 0 prepares the run folder (and the scene's caches) first
@@ -131,8 +131,6 @@ def train(scene_dir: str | os.PathLike | None, run_dir: str | os.PathLike, cfg: 
         finally:
             if board is not None:
                 board.close()
-    finally:
-        world.close()
 
 
 def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConfig | None, preset: str, device: str,
