@@ -58,9 +58,9 @@ def test_half_protocol_scores_the_right_half(tiny_run):
     for i in run.scene.indices("test"):
         v = run.view(i)
         w = v["width"]
-        left = {**v, **{k: v[k][:, : w // 2] for k in ("image", "sky", "static")}}
         with torch.no_grad():
-            pred = run.model.render(v, run.model.view_appearance(left, colour_match=True))["image"].clamp(0, 1)
+            pred = run.model.render(v, run.model.view_appearance(v, colour_match=True, columns=slice(0, w // 2)))
+            pred = pred["image"].clamp(0, 1)
         truth = load_image(run.scene.root / "truth" / "clean" / v["name"], (w, v["height"]))
         expected.append((psnr(pred[:, w // 2:], truth[:, w // 2:]), ssim(pred[:, w // 2:], truth[:, w // 2:])))
     assert [(r["psnr"], r["ssim"]) for r in half["rows"]] == [pytest.approx(e, rel=1e-6) for e in expected]

@@ -57,6 +57,29 @@ def test_render_is_the_baked_render(run):
         m.render(v, None)
 
 
+def test_appearance_from_columns_reads_only_those_columns_and_their_rays(run):
+    from warpsky.models import pixel_ray_directions
+
+    m = run.model
+    v = first_test_view(run)
+    cols = slice(3, v["width"] - 2)
+    rays = pixel_ray_directions(v["viewmat"], v["K"], v["width"], v["height"])[:, cols]
+    with torch.no_grad():
+        got = m.view_appearance(v, columns=cols)
+        expected = m.appearance(v["image"][:, cols], v["sky"][:, cols], v["static"][:, cols], rays)
+        whole = m.view_appearance(v)
+        # pixels outside the columns do not count: changing them changes nothing
+        scribbled = {**v, "image": v["image"].clone()}
+        scribbled["image"][:, :3] = 1.0 - scribbled["image"][:, :3]
+        again = m.view_appearance(scribbled, columns=cols)
+    for name in ("l_s", "l_b", "l_sf", "sky_cubemap", "sky_gain"):
+        assert torch.equal(getattr(got, name), getattr(expected, name)), name
+        assert torch.equal(getattr(again, name), getattr(got, name)), name
+    assert not torch.equal(whole.l_b, got.l_b)
+    with pytest.raises(ValueError, match="pass the whole view and the columns"):
+        m.view_appearance({**v, "image": v["image"][:, :4]})
+
+
 def test_save_and_load_on_its_own(run, tmp_path):
     path = tmp_path / "models" / "scene.pt"
     run.model.save(path)
@@ -179,9 +202,10 @@ def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels
         err = lambda x: float((x[static] - v["image"][static]).pow(2).mean())  # noqa: E731
         assert err(after) < err(before)
         # the half protocol: fitted on the left columns only
-        left = {**v, **{k: v[k][:, : v["width"] // 2] for k in ("image", "sky", "static")}}
-        half = m.view_appearance(left, colour_match=True)
-        out = {k: t[None, :, : v["width"] // 2] for k, t in m.render(v, m.view_appearance(left)).items() if k != "meta"}
+        cols = slice(0, v["width"] // 2)
+        left = {k: v[k][:, cols] for k in ("image", "sky", "static")}
+        half = m.view_appearance(v, colour_match=True, columns=cols)
+        out = {k: t[None, :, cols] for k, t in m.render(v, m.view_appearance(v, columns=cols)).items() if k != "meta"}
         expected = colour_fit(left["image"][None], out["rgb"], out["alpha"], out["image"] - out["rgb"], left["static"][None])
         torch.testing.assert_close(half.colour_gain, expected[0])
         # an interpolation mixes the fits; the switch turns the match off

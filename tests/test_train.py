@@ -113,6 +113,34 @@ def test_the_model_renders_the_sh_degree_of_the_step(synth_scene):
     assert (fresh.step, fresh.model.sh_degree) == (5, 2)
 
 
+def test_appearance_crop_reads_a_seeded_window_of_columns(synth_scene, monkeypatch):
+    """With appearance_crop c each step's appearance reads round(U[c, 1] width) adjacent columns
+    (off: all), the same windows again for the same seed and steps, from the host alone."""
+    cfg = preset("fast").replace(iterations=6, max_side=32, appearance_crop=0.5)
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    width = trainer.view(trainer.train_ids[0])["width"]
+    seen = []
+    read = trainer.model.view_appearance
+    monkeypatch.setattr(trainer.model, "view_appearance",
+                        lambda v, **kw: seen.append(kw["columns"].indices(v["width"])) or read(v, **kw))
+    for _ in range(6):
+        trainer.train_step()
+    assert len(seen) == 6 and len(set(seen)) > 1
+    for start, stop, step in seen:
+        assert step == 1 and 0 <= start < stop <= width and round(0.5 * width) <= stop - start <= width
+    # a trainer of the same seed at the same steps draws the same windows
+    again = Trainer(trainer.scene, cfg)
+    windows = []
+    for step in range(6):
+        again.step = step
+        windows.append(again._appearance_columns(width, 0).indices(width))
+    assert windows == seen
+    off = Trainer(trainer.scene, cfg.replace(appearance_crop=1.0))
+    assert off._appearance_columns(width, 0) == slice(None)
+    with pytest.raises(ValueError, match="appearance_crop must be in"):
+        TrainConfig(appearance_crop=0.0)
+
+
 def test_gaussian_initialisation():
     points = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]])
     d = nearest_neighbour_distance(points, k=1)

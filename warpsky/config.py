@@ -240,6 +240,13 @@ class TrainConfig:
     correction per photo (warpsky.camera_pose), rotation in radians and translation in scene
     extents, one Adam at this rate. Test photos keep their poses."""
 
+    appearance_crop: float = 1.0
+    """Past the paper: each step reads the photo's appearance (encoders, sky colour match) from
+    a random window of its columns, of U[appearance_crop, 1] of the width at a uniform place,
+    while the loss still covers the whole photo (1: off, the whole photo). A held-out photo's
+    appearance may come from part of it (the NeRF-W half protocol reads the left half); trained
+    on whole photos only, the encoders never saw one."""
+
     # networks
     lr_model: float = 1e-3
     """Encoders, sky MLP, fine sky encoder and appearance MLP (one Adam)."""
@@ -303,6 +310,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.init_opacity must be in (0, 1), got {self.init_opacity}")
         if self.downscale <= 0:
             raise ValueError(f"TrainConfig.downscale must be > 0, got {self.downscale}")
+        if not 0 < self.appearance_crop <= 1:
+            raise ValueError(f"TrainConfig.appearance_crop must be in (0, 1], got {self.appearance_crop}")
         for f in dataclasses.fields(self):
             if f.name.startswith("lr_") and getattr(self, f.name) < 0:
                 raise ValueError(f"TrainConfig.{f.name} must be >= 0, got {getattr(self, f.name)}")

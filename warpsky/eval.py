@@ -55,9 +55,7 @@ def evaluate_views(model: SplatModel, views: Iterable[dict], scene_root: str | o
     rows = []
     for v in views:
         w = v["width"]
-        cols = slice(0, w // 2) if half else slice(None)
-        seen = {**v, **{k: v[k][:, cols] for k in ("image", "sky", "static") if k in v}}
-        app = model.view_appearance(seen, colour_match=colour_match)
+        app = model.view_appearance(v, colour_match=colour_match, columns=slice(0, w // 2) if half else slice(None))
         _sync(model.device)
         t0 = time.perf_counter()
         pred = model.render(v, app)["image"].clamp(0, 1)

@@ -192,25 +192,29 @@ class SplatModel:
         return self.networks(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static),
                              sky_rays=rays[None] if rays is not None else None)
 
-    def view_appearance(self, view: dict, colour_match: bool = False) -> Appearance | None:
+    def view_appearance(self, view: dict, colour_match: bool = False, columns: slice = slice(None)) -> Appearance | None:
         """Appearance of a view's own photo and masks (:func:`device_view`; None: plain 3DGS),
-        through its camera's pixel rays. The photo and masks may be the left columns of the view
-        (the NeRF-W half protocol): the rays are cut to the photo's width. ``colour_match``
-        (inference: evaluation, renders under the photo's appearance) adds the building colour
-        match where the configuration has it: one more render of the view's camera, fitted to
-        the photo on the static pixels of those columns (warpsky.models.colour_fit)."""
+        through its camera's pixel rays, read from the photo's ``columns`` only (default all; the
+        NeRF-W half protocol reads the left half, training with ``TrainConfig.appearance_crop`` a
+        random window). ``colour_match`` (inference: evaluation, renders under the photo's
+        appearance) adds the building colour match where the configuration has it: one more
+        render of the view's camera, fitted to the photo on the static pixels of those columns
+        (warpsky.models.colour_fit)."""
         if self.networks is None:
             return None
-        width = view["image"].shape[1]
-        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"])[:, :width]
-        app = self.appearance(view["image"], view["sky"], view["static"], rays)
+        if view["image"].shape[1] != view["width"]:
+            raise ValueError(f"view {view.get('name')!r}: its photo is {view['image'].shape[1]} px wide, the view "
+                             f"{view['width']} px; pass the whole view and the columns to read as `columns`")
+        seen = {k: view[k][:, columns] for k in ("image", "sky", "static")}
+        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"])[:, columns]
+        app = self.appearance(seen["image"], seen["sky"], seen["static"], rays)
         if not (colour_match and self.models_appearance and self.networks.config.building_colour_match):
             return app
         with torch.no_grad():
             out = self.render(view, app)
-            rgb, alpha = out["rgb"][None, :, :width], out["alpha"][None, :, :width]
-            behind = out["image"][None, :, :width] - rgb
-            gain, offset = colour_fit(view["image"][None], rgb, alpha, behind, view["static"][None])
+            rgb, alpha = out["rgb"][None, :, columns], out["alpha"][None, :, columns]
+            behind = out["image"][None, :, columns] - rgb
+            gain, offset = colour_fit(seen["image"][None], rgb, alpha, behind, seen["static"][None])
         return dataclasses.replace(app, colour_gain=gain, colour_offset=offset)
 
     def activated(self) -> dict[str, torch.Tensor]:

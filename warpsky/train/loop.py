@@ -6,7 +6,8 @@ One step (:meth:`Trainer.train_step`):
 1. pick ``TrainConfig.batch_size`` training photos (seeded generator, one draw each, in order);
    a process of a distributed run (:mod:`warpsky.train.distributed`) takes its share of them;
    for each of its photos:
-2. encode its appearance from the photo and its sky / static masks (l_s, l_b, l_sf, C_sky);
+2. encode its appearance from the photo and its sky / static masks (l_s, l_b, l_sf, C_sky),
+   or from a random window of their columns (``TrainConfig.appearance_crop``);
 3. render it (:meth:`SplatModel.render <warpsky.model.SplatModel.render>`; with ``lr_pose`` > 0
    under its camera's learnt correction, :meth:`Trainer.posed_view`): the appearance
    MLP's colour residual baked into the Gaussians' SH DC term, rasterized (no host syncs for
@@ -29,6 +30,7 @@ appearance: step 2 reads no photo and step 3 bakes nothing into the colours.
 from __future__ import annotations
 
 import copy
+import random
 
 import torch
 
@@ -183,6 +185,19 @@ class Trainer:
             return self.generator
         return torch.Generator(self.device).manual_seed(derived_seed(t.seed, self.step, slot))
 
+    def _appearance_columns(self, width: int, slot: int) -> slice:
+        """The columns of slot ``slot``'s photo (``width`` px) that this step reads its appearance
+        from: all, or with ``TrainConfig.appearance_crop`` c < 1 a window of round(U[c, 1] width)
+        columns at a uniform place, drawn on the host from a generator seeded by (seed, step,
+        slot): no device sync, the same window on every process and after a resume."""
+        t = self.cfg.train
+        if t.appearance_crop >= 1:
+            return slice(None)
+        rng = random.Random(derived_seed(t.seed, self.step, slot, width))
+        keep = max(1, round(width * rng.uniform(t.appearance_crop, 1.0)))
+        start = rng.randrange(width - keep + 1)
+        return slice(start, start + keep)
+
     def _upcoming(self, rest: list[int]) -> list[int]:
         """The views this process renders next: ``rest`` (this step's still to come), then its
         share of the next steps' draws."""
@@ -205,7 +220,7 @@ class Trainer:
             v = self.posed_view(batch[slot])
             if n == 0:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
-            app = model.view_appearance(v)
+            app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot))
             out = model.render(v, app, jitter=model.has_sky, generator=self._jitter_generator(slot),
                                absgrad=self.strategy.absgrad)
             terms = sky_aware_loss(
