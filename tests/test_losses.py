@@ -6,28 +6,10 @@ import pytest
 import torch
 
 from warpsky.config import LossConfig
-from warpsky.losses import (
-    masked_dssim,
-    masked_l1,
-    mutual_distillation,
-    sky_aware_loss,
-    sky_opacity_loss,
-    static_opacity_loss,
-    total_variation,
-)
+from warpsky.losses import masked_dssim, mutual_distillation, sky_aware_loss, total_variation
 from warpsky.models.compose import compose_sky, pixel_ray_directions
+from warpsky.ops.pixel_losses import pixel_losses
 from warpsky.reference import quat_to_rotation
-
-
-def test_masked_l1_ignores_transient_pixels():
-    target = torch.zeros(2, 2, 3)
-    pred = torch.zeros(2, 2, 3)
-    pred[0, 0] = 0.3  # kept: 0.9 over three channels
-    pred[1, 0] = 5.0  # transient
-    pred[1, 1, 0] = 0.1  # kept: 0.1
-    keep = torch.tensor([[True, True], [False, True]])
-    assert masked_l1(pred, target, keep).item() == pytest.approx(1.0 / 9.0, rel=1e-6)
-    assert masked_l1(pred, target, torch.zeros(2, 2)).item() == 0.0
 
 
 def test_masked_dssim():
@@ -55,30 +37,6 @@ def test_dssim_gives_no_gradient_to_transient_pixels():
     masked_dssim(pred, target, keep).backward()
     assert pred.grad[3:6, 3:6].abs().max() == 0
     assert pred.grad[keep.bool()].abs().max() > 0
-
-
-def test_sky_opacity_loss():
-    sky = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
-    eps = 1e-6
-    assert sky_opacity_loss(torch.zeros(2, 2, 1), sky, eps).item() == 0.0
-    assert sky_opacity_loss(torch.ones(2, 2, 1), sky, eps).item() == pytest.approx(-math.log(eps), rel=1e-6)
-    ones_off_sky = torch.tensor([[[0.0], [0.0]], [[1.0], [1.0]]])
-    assert sky_opacity_loss(ones_off_sky, sky, eps).item() == 0.0
-    half = torch.tensor([[[0.5], [0.0]], [[1.0], [1.0]]])
-    expected = -math.log(1 - (1 - eps) * 0.5) / 2
-    assert sky_opacity_loss(half, sky, eps).item() == pytest.approx(expected, rel=1e-6)
-
-
-def test_static_opacity_loss():
-    static = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
-    eps = 1e-6
-    assert static_opacity_loss(torch.ones(2, 2, 1), static, eps).item() == 0.0
-    assert static_opacity_loss(torch.zeros(2, 2, 1), static, eps).item() == pytest.approx(-math.log(eps), rel=1e-6)
-    zeros_off_static = torch.tensor([[[1.0], [1.0]], [[0.0], [0.0]]])
-    assert static_opacity_loss(zeros_off_static, static, eps).item() == 0.0
-    half = torch.tensor([[[0.5], [1.0]], [[0.0], [0.0]]])
-    expected = -math.log(eps + (1 - eps) * 0.5) / 2
-    assert static_opacity_loss(half, static, eps).item() == pytest.approx(expected, rel=1e-6)
 
 
 def test_sky_aware_loss_opaque_static_term():
@@ -145,14 +103,6 @@ def test_mutual_distillation():
     torch.testing.assert_close(l_b.grad, -l_s.grad)
 
 
-def test_sky_opacity_loss_gradient_pushes_sky_opacity_down():
-    alpha = torch.tensor([[[0.5]], [[0.5]]], requires_grad=True)  # [2, 1, 1]
-    sky = torch.tensor([[1.0], [0.0]])
-    sky_opacity_loss(alpha, sky).backward()
-    # d/dO of -log(1 - (1 - eps) O) at O = 0.5 is (1 - eps) / 0.5 on the sky pixel, 0 elsewhere
-    torch.testing.assert_close(alpha.grad.flatten(), torch.tensor([2.0 * (1 - 1e-6), 0.0]))
-
-
 def test_sky_aware_loss_weights_and_switches():
     g = torch.Generator().manual_seed(2)
     pred, target = torch.rand(8, 8, 3, generator=g), torch.rand(8, 8, 3, generator=g)
@@ -166,17 +116,17 @@ def test_sky_aware_loss_weights_and_switches():
     cfg = LossConfig(mutual_distillation=True)
     assert not LossConfig().mutual_distillation, "the paper's L_md is off by default (it collapses l_b)"
     t = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, cfg)
-    assert t["l1"] == masked_l1(pred, target, ~transient)
-    assert t["opacity"] == sky_opacity_loss(alpha, sky, cfg.opacity_eps)
-    # the static half of L_o: the pixels neither transient nor sky
-    assert t["opaque"] == static_opacity_loss(alpha, (~transient).float() * (1 - sky), cfg.opacity_eps)
+    # the per-pixel terms (tests/test_pixel_losses.py checks them against their torch formulation)
+    pixels = pixel_losses(pred, target, transient, alpha, sky, eps=cfg.opacity_eps)
+    assert t["l1"] == pixels.l1 and t["opacity"] == pixels.sky_opacity and t["opaque"] == pixels.static_opacity
     expected = (0.8 * t["l1"] + 0.2 * t["dssim"] + 0.01 * t["opacity"] + 0.01 * t["opaque"] + 0.01 * t["tv"]
                 + 0.1 * t["md"])
     torch.testing.assert_close(t["total"], expected)
     off = LossConfig(tv=False, mutual_distillation=False, pseudo_masks=False)
     t_off = sky_aware_loss(pred, target, alpha, transient, sky, l_s, l_b, T, off, sky_module=False)
     assert set(t_off) == {"l1", "dssim", "total"}
-    assert t_off["l1"] == masked_l1(pred, target, torch.ones(8, 8))
+    assert t_off["l1"] == pixel_losses(pred, target, None, mask_transient=False, static_term=False).l1
+    assert t_off["l1"] == (pred - target).abs().mean()
 
 
 def test_compose_sky():
@@ -237,11 +187,11 @@ def test_pixel_ray_jitter_stays_in_pixel():
 def test_bad_loss_inputs_raise():
     img = torch.zeros(4, 4, 3)
     with pytest.raises(ValueError, match="mask"):
-        masked_l1(img, img, torch.ones(4, 5))
+        masked_dssim(img, img, torch.ones(4, 5))
     with pytest.raises(ValueError, match="pred"):
         masked_dssim(img, torch.zeros(4, 4, 1), torch.ones(4, 4))
     with pytest.raises(ValueError, match="alpha"):
-        sky_opacity_loss(torch.zeros(4, 4, 3), torch.ones(4, 4))
+        sky_aware_loss(img, img, torch.zeros(4, 4, 3), torch.zeros(4, 4), torch.ones(4, 4), None, None, None)
     with pytest.raises(ValueError, match="cubemap"):
         total_variation(torch.zeros(5, 1, 2, 2))
     with pytest.raises(ValueError, match="l_s"):
