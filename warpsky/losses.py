@@ -7,6 +7,8 @@ sum (times the channels) and are 0 when the mask is empty.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from kornia.metrics import ssim as kornia_ssim
 
@@ -123,5 +125,14 @@ def sky_aware_loss(
     if cfg.mutual_distillation:
         terms["md"] = mutual_distillation(l_s, l_b)
         weights["md"] = cfg.lambda_md
-    terms["total"] = sum(weights[k] * terms[k] for k in weights)
+    values = torch.stack([terms[k] for k in weights])
+    terms["total"] = values @ _weights_on(tuple(weights.values()), values.device, values.dtype)
     return terms
+
+
+@functools.lru_cache(maxsize=32)
+def _weights_on(weights: tuple[float, ...], device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """The terms' weights [K] on ``device``, made once per weights (no copy to the device a step:
+    the total is one product of the stacked terms with them, 2 launches forward and 1 backward
+    instead of 2 K and K)."""
+    return torch.tensor(weights, dtype=dtype, device=device)
