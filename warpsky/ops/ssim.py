@@ -73,6 +73,8 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor, window: int = 11) -> torch.Tensor
                          f"{y.dtype} on {y.device}")
     if window < 1 or window % 2 == 0:
         raise ValueError(f"ssim_map: the window must be odd and positive, got {window}")
+    if x.ndim == 3:  # one image (the training loss's): no slice, whose backward costs launches
+        return _SsimMap.apply(x.contiguous(), y.detach().contiguous(), window)
     h, w, c = x.shape[-3:]
     flat_x, flat_y = x.reshape(-1, h, w, c), y.reshape(-1, h, w, c)
     maps = [_SsimMap.apply(flat_x[b].contiguous(), flat_y[b].detach().contiguous(), window)
