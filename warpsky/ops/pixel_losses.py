@@ -1,7 +1,7 @@
 """The sky-aware method's per-pixel loss terms (masked L1, both halves of the opacity loss) and
 the masked image the D-SSIM reads, as one Warp kernel forward and one backward
-(``warpsky.kernels.pixel_losses``) instead of some forty small torch ops and their backward, in
-a training step bound by launches.
+(``warpsky.kernels.pixel_losses``) instead of about 35 small torch ops forward and 20 backward
+(each a CUDA launch), in a training step bound by launches.
 """
 
 from __future__ import annotations
@@ -108,11 +108,13 @@ def pixel_losses(pred: torch.Tensor, target: torch.Tensor, transient: torch.Tens
       st = (1 - transient) (1 - s), the static scene: the cross-entropy against "opaque", 0 at
       O = 1 and -log(eps) at O = 0 (not in the paper: ``LossConfig.opaque_static`` says why).
 
-    ``transient`` may be None only with ``mask_transient`` and ``static_term`` off, or
-    ``static_term`` and no opacity terms. No host sync. ValueError on other shapes or dtypes.
+    ``transient`` may be None only where nothing reads it: ``mask_transient`` off and no static
+    term (``static_term`` off or no opacity terms). No host sync. ValueError on other shapes or
+    dtypes.
     """
     if pred.shape != target.shape or pred.ndim < 3 or pred.shape[-1] != 3:
-        raise ValueError(f"pred and target must both be [..., H, W, 3], got {tuple(pred.shape)} and {tuple(target.shape)}")
+        raise ValueError(f"pred and target must both be [..., H, W, 3], got {tuple(pred.shape)} and "
+                         f"{tuple(target.shape)}")
     if pred.dtype != torch.float32 or target.dtype != torch.float32 or pred.device != target.device:
         raise ValueError(f"pred and target must be float32 on one device, got {pred.dtype} on {pred.device} and "
                          f"{target.dtype} on {target.device}")
@@ -123,7 +125,8 @@ def pixel_losses(pred: torch.Tensor, target: torch.Tensor, transient: torch.Tens
     if transient is None and (mask_transient or static_term):
         raise ValueError("transient is needed by the photometric mask (mask_transient) and the static opacity term")
     if sky_terms and (alpha.shape != pred.shape[:-1] + (1,) or alpha.dtype != torch.float32):
-        raise ValueError(f"alpha must be float32 {tuple(pred.shape[:-1]) + (1,)}, got {alpha.dtype} {tuple(alpha.shape)}")
+        raise ValueError(f"alpha must be float32 {tuple(pred.shape[:-1]) + (1,)}, got {alpha.dtype} "
+                         f"{tuple(alpha.shape)}")
     none = pred.new_empty(0)
     filled, keep, keep_weight, *means = _PixelLosses.apply(
         pred.reshape(-1, 3), target.detach().reshape(-1, 3), alpha.reshape(-1) if sky_terms else none,
