@@ -15,18 +15,20 @@ from warpsky.config import (
 from warpsky.run_folder import RunDir
 from warpsky.scene_profile import SceneProfile
 
-#: (iterations, max_side, sh_degree, cap_max, cubemap_size, encoder_input_size, encoder_channels)
+#: (iterations, max_side, sh_degree, cap_max, cubemap_size, encoder_input_size, encoder_channels,
+#: appearance_crop)
 EXPECTED = {
-    "fast": (200, 64, 1, 3000, 16, 64, (8, 16, 16)),
-    "balanced": (1000, 96, 2, 20_000, 32, 96, (16, 32, 32, 32)),
-    "quality": (3000, 128, 3, 100_000, 64, 128, (16, 32, 64, 64)),
-    "default": (30_000, 0, 3, 1_000_000, 256, 256, (16, 32, 64, 64)),
+    "fast": (200, 64, 1, 3000, 16, 64, (8, 16, 16), 1.0),
+    "balanced": (1000, 96, 2, 20_000, 32, 96, (16, 32, 32, 32), 1.0),
+    "quality": (3000, 128, 3, 100_000, 64, 128, (16, 32, 64, 64), 1.0),
+    "default": (30_000, 0, 3, 1_000_000, 256, 256, (16, 32, 64, 64), 0.5),
 }
 
 
 def _named(cfg: RunConfig) -> tuple:
     t, m = cfg.train, cfg.model
-    return t.iterations, t.max_side, t.sh_degree, t.cap_max, m.cubemap_size, m.encoder_input_size, m.encoder_channels
+    return (t.iterations, t.max_side, t.sh_degree, t.cap_max, m.cubemap_size, m.encoder_input_size, m.encoder_channels,
+            t.appearance_crop)
 
 
 def _changes(before, after) -> dict:
@@ -99,9 +101,10 @@ def test_each_ablation_changes_exactly_its_switch():
         "with_mutual_distillation": {("loss", "mutual_distillation"): True},
         "no_pseudo_masks": {("loss", "pseudo_masks"): False},
         "no_sky_level": {("loss", "lambda_sky_level"): 0.0},
+        "no_appearance_crop": {("train", "appearance_crop"): 1.0},
     }
     assert set(ABLATIONS) == set(expected)
-    base = preset("fast")
+    base = preset("default")  # the preset with every part on, the appearance crop included
     for name, changes in expected.items():
         assert _changes(base, with_ablation(base, name)) == changes, name
     with pytest.raises(ValueError, match="ablation must be one of"):

@@ -240,12 +240,17 @@ class TrainConfig:
     correction per photo (warpsky.camera_pose), rotation in radians and translation in scene
     extents, one Adam at this rate. Test photos keep their poses."""
 
-    appearance_crop: float = 1.0
-    """Past the paper: each step reads the photo's appearance (encoders, sky colour match) from
-    a random window of its columns, of U[appearance_crop, 1] of the width at a uniform place,
-    while the loss still covers the whole photo (1: off, the whole photo). A held-out photo's
-    appearance may come from part of it (the NeRF-W half protocol reads the left half); trained
-    on whole photos only, the encoders never saw one."""
+    appearance_crop: float = 0.5
+    """Past the paper: each step reads the photo's appearance (encoders, sky colour match, level
+    term) from a random window of its columns, of U[appearance_crop, 1] of the width at a uniform
+    place, while the loss still covers the whole photo (1: off, the whole photo; ablation
+    ``no_appearance_crop``). A held-out photo's appearance may come from part of it (the NeRF-W
+    half protocol reads the left half); trained on whole photos only, the encoders never saw one.
+    On the statue at 626 px it gained 0.27 dB (full protocol) and 0.36 dB (half) over six seeds,
+    every seed on both; at 96 px it lost 0.09 / 0.18 dB over two seeds (a window of a few dozen
+    columns tells the encoders less), and on five generated scenes it changed nothing
+    (docs/results.md, 2026-12-21 night). So the ``default`` preset (full size) has it, the short
+    presets (fast, balanced, quality: 64-128 px) read whole photos."""
 
     # networks
     lr_model: float = 1e-3
@@ -408,6 +413,7 @@ def _fast() -> RunConfig:
             lr_model=3e-3, lr_sky_texels=3e-2,
             grow_grad2d=0.002, refine_start=40, refine_stop=160, refine_every=40, reset_every=10_000, cap_max=3000,
             log_every=10, eval_every=0, checkpoint_every=0, preview_every=0,
+            appearance_crop=1.0,  # whole photos at these sizes (TrainConfig.appearance_crop)
         ),
         model=ModelConfig(
             embedding_dim=16, encoder_input_size=64, encoder_channels=(8, 16, 16), cubemap_channels=4, cubemap_size=16,
@@ -475,8 +481,9 @@ def preset(name: str) -> RunConfig:
 
 # ---------------------------------------------------------------------------- ablations, baseline
 
-#: the switch settings of each ablation of Wang et al. 2025 ("Look at the Sky"), by section.
-ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
+#: the switch settings of each ablation of Wang et al. 2025 ("Look at the Sky") and of the parts
+#: past the paper, by section of RunConfig.
+ABLATIONS: dict[str, dict[str, dict[str, bool | float]]] = {
     "full": {},
     "no_sky_module": {"model": {"sky_module": False}},
     "no_implicit_cubemap": {"model": {"implicit_cubemap": False}},
@@ -489,6 +496,7 @@ ABLATIONS: dict[str, dict[str, dict[str, bool]]] = {
     "with_mutual_distillation": {"loss": {"mutual_distillation": True}},
     "no_pseudo_masks": {"loss": {"pseudo_masks": False}},
     "no_sky_level": {"loss": {"lambda_sky_level": 0.0}},
+    "no_appearance_crop": {"train": {"appearance_crop": 1.0}},
 }
 
 
@@ -499,7 +507,8 @@ def with_ablation(cfg: RunConfig, name: str) -> RunConfig:
         raise ValueError(f"ablation must be one of {sorted(ABLATIONS)}, got {name!r}")
     changes = ABLATIONS[name]
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **changes.get("model", {})),
-                               loss=dataclasses.replace(cfg.loss, **changes.get("loss", {})))
+                               loss=dataclasses.replace(cfg.loss, **changes.get("loss", {})),
+                               train=dataclasses.replace(cfg.train, **changes.get("train", {})))
 
 
 #: TrainConfig fields counted in steps that belong to the schedule of a run's length (the step

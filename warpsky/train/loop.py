@@ -187,11 +187,12 @@ class Trainer:
 
     def _appearance_columns(self, width: int, slot: int) -> slice:
         """The columns of slot ``slot``'s photo (``width`` px) that this step reads its appearance
-        from: all, or with ``TrainConfig.appearance_crop`` c < 1 a window of round(U[c, 1] width)
-        columns at a uniform place, drawn on the host from a generator seeded by (seed, step,
-        slot): no device sync, the same window on every process and after a resume."""
+        from: all (also for plain 3DGS, which reads none), or with ``TrainConfig.appearance_crop``
+        c < 1 a window of round(U[c, 1] width) columns at a uniform place, drawn on the host from a
+        generator seeded by (seed, step, slot, width): no device sync, the same window on every
+        process and after a resume."""
         t = self.cfg.train
-        if t.appearance_crop >= 1:
+        if t.appearance_crop >= 1 or self.model.networks is None:
             return slice(None)
         rng = random.Random(derived_seed(t.seed, self.step, slot, width))
         keep = max(1, round(width * rng.uniform(t.appearance_crop, 1.0)))
