@@ -180,6 +180,35 @@ def test_damaged_checkpoint_and_model_files_name_the_file(render_run, tmp_path, 
         SplatModel.load(tmp_path / "m.pt")
 
 
+def test_appearance_of_given_codes(run):
+    """``codes`` replace the encoders' embeddings (a test-time fit); the sky colour match is then
+    that of the given l_s on the photo's columns."""
+    from warpsky.models import pixel_ray_directions, sky_gain
+    from warpsky.ops.cubemap import cubemap_lookup
+
+    m = run.model
+    v = first_test_view(run)
+    cols = slice(0, v["width"] // 2)
+    with torch.no_grad():
+        own = m.view_appearance(v, colour_match=True, columns=cols)
+        again = m.view_appearance(v, colour_match=True, columns=cols, codes=(own.l_s, own.l_b))
+        for name in ("l_s", "l_b", "l_sf", "sky_cubemap", "sky_gain", "colour_gain", "colour_offset"):
+            assert torch.equal(getattr(again, name), getattr(own, name)), name
+        l_s, l_b = own.l_s + 0.1, own.l_b - 0.1
+        moved = m.view_appearance(v, columns=cols, codes=(l_s, l_b))
+        assert torch.equal(moved.l_s, l_s) and torch.equal(moved.l_b, l_b)
+        rays = pixel_ray_directions(v["viewmat"], v["K"], v["width"], v["height"])[:, cols]
+        raw = m.networks.sky(l_s)[0]
+        predicted = cubemap_lookup(rays.reshape(-1, 3), raw.contiguous()).reshape(rays.shape)
+        expected = sky_gain(v["image"][None, :, cols], predicted[None], v["sky"][None, :, cols])
+        torch.testing.assert_close(moved.sky_gain, expected)
+        assert not torch.equal(moved.sky_gain, own.sky_gain)
+    with pytest.raises(ValueError, match=rf"l_s must be \[B, {m.networks.sky_embedding_dim}\]"):
+        m.view_appearance(v, codes=(own.l_s[:, :5], own.l_b))
+    with pytest.raises(ValueError, match="codes are of 2 images, the photos 1"):
+        m.view_appearance(v, codes=(own.l_s.repeat(2, 1), own.l_b.repeat(2, 1)))
+
+
 def test_building_colour_match_fits_the_render_to_the_photo_on_its_static_pixels(run):
     from warpsky.models import colour_fit
     from warpsky.models.appearance import affine_colors

@@ -182,24 +182,30 @@ class SplatModel:
     # ------------------------------------------------------------------ appearance, rendering
 
     def appearance(self, image: torch.Tensor, sky: torch.Tensor, static: torch.Tensor,
-                   rays: torch.Tensor | None = None) -> Appearance | None:
+                   rays: torch.Tensor | None = None,
+                   codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance | None:
         """Appearance of one photo [H,W,3] with its sky and static masks [H,W] (None: plain 3DGS);
         ``rays`` [H,W,3], the world directions of its pixels (its camera known), let the neural
-        sky match the photo's sky colour (ModelConfig.sky_colour_match)."""
+        sky match the photo's sky colour (ModelConfig.sky_colour_match). ``codes`` (l_s [1, E],
+        l_b [1, E]): these embeddings instead of the encoders' (:meth:`SkyAwareModel.forward
+        <warpsky.models.SkyAwareModel.forward>`)."""
         if self.networks is None:
             return None
         as_batch = lambda m: m[None, None]  # noqa: E731  [H,W] -> [1,1,H,W]
         return self.networks(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static),
-                             sky_rays=rays[None] if rays is not None else None)
+                             sky_rays=rays[None] if rays is not None else None, codes=codes)
 
-    def view_appearance(self, view: dict, colour_match: bool = False, columns: slice = slice(None)) -> Appearance | None:
+    def view_appearance(self, view: dict, colour_match: bool = False, columns: slice = slice(None),
+                        codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance | None:
         """Appearance of a view's own photo and masks (:func:`device_view`; None: plain 3DGS),
         through its camera's pixel rays, read from the photo's ``columns`` only (default all; the
         NeRF-W half protocol reads the left half, training with ``TrainConfig.appearance_crop`` a
         random window). ``colour_match`` (inference: evaluation, renders under the photo's
         appearance) adds the building colour match where the configuration has it: one more
         render of the view's camera, fitted to the photo on the static pixels of those columns
-        (warpsky.models.colour_fit)."""
+        (warpsky.models.colour_fit). ``codes`` (l_s [1, E], l_b [1, E]): these embeddings
+        instead of the encoders' of the photo (a test-time fit, :mod:`warpsky.appearance_fit`),
+        under the sky colour match and building colour match of the same columns."""
         if self.networks is None:
             return None
         if view["image"].shape[1] != view["width"]:
@@ -207,7 +213,7 @@ class SplatModel:
                              f"{view['width']} px; pass the whole view and the columns to read as `columns`")
         seen = {k: view[k][:, columns] for k in ("image", "sky", "static")}
         rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"])[:, columns]
-        app = self.appearance(seen["image"], seen["sky"], seen["static"], rays)
+        app = self.appearance(seen["image"], seen["sky"], seen["static"], rays, codes)
         if not (colour_match and self.models_appearance and self.networks.config.building_colour_match):
             return app
         with torch.no_grad():

@@ -237,10 +237,7 @@ class SkyAwareModel(nn.Module):
         ``sky_gain`` [B, 3] when given, unless an explicit RGB cubemap [B, 6, 3, L, L] is given
         (then it also feeds the fine sky encoder, and no gain applies); without a sky module the
         learned background colour of l_b."""
-        if (l_b is None) == self.photo_encoders:
-            raise ValueError("l_b must be None exactly when the model has no photo encoders (appearance_model off)")
-        if l_s.ndim != 2 or l_s.shape[1] != self.sky_embedding_dim:
-            raise ValueError(f"l_s must be [B, {self.sky_embedding_dim}], got {tuple(l_s.shape)}")
+        self._check_embeddings(l_s, l_b)
         if sky_cubemap is not None:
             if self.sky is None:
                 raise ValueError("sky_cubemap given, but the model has no sky module")
@@ -251,6 +248,14 @@ class SkyAwareModel(nn.Module):
             return self._compose(l_s, l_b, sky_cubemap, None)
         cubemap = self.sky(l_s) if self.sky is not None else None
         return self._compose(l_s, l_b, cubemap, sky_gain if cubemap is not None else None)
+
+    def _check_embeddings(self, l_s: torch.Tensor, l_b: torch.Tensor | None) -> None:
+        """ValueError unless l_s is [B, sky_embedding_dim] and l_b is None exactly without photo
+        encoders."""
+        if (l_b is None) == self.photo_encoders:
+            raise ValueError("l_b must be None exactly when the model has no photo encoders (appearance_model off)")
+        if l_s.ndim != 2 or l_s.shape[1] != self.sky_embedding_dim:
+            raise ValueError(f"l_s must be [B, {self.sky_embedding_dim}], got {tuple(l_s.shape)}")
 
     def _compose(self, l_s: torch.Tensor, l_b: torch.Tensor | None, cubemap: torch.Tensor | None,
                  gain: torch.Tensor | None, sky_level: torch.Tensor | None = None) -> Appearance:
@@ -265,11 +270,21 @@ class SkyAwareModel(nn.Module):
                           sky_level=sky_level)
 
     def forward(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor,
-                sky_rays: torch.Tensor | None = None) -> Appearance:
+                sky_rays: torch.Tensor | None = None,
+                codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance:
         """Appearance of photos [B, 3, H, W] with masks [B, 1, H, W] (see :meth:`encode`);
         ``sky_rays`` [B, H, W, 3], the world directions of the photos' pixels, turn on the sky
-        colour match (module doc) where the configuration has it."""
-        l_s, l_b = self.encode(photo, sky_mask, static_mask)
+        colour match (module doc) where the configuration has it. ``codes`` (l_s [B,
+        sky_embedding_dim], l_b [B, E]): these embeddings instead of the encoders' (a test-time
+        fit, :mod:`warpsky.appearance_fit`); the photos are then read by the sky colour match
+        only."""
+        if codes is None:
+            l_s, l_b = self.encode(photo, sky_mask, static_mask)
+        else:
+            l_s, l_b = codes
+            self._check_embeddings(l_s, l_b)
+            if l_s.shape[0] != photo.shape[0]:
+                raise ValueError(f"codes are of {l_s.shape[0]} images, the photos {photo.shape[0]}")
         if sky_rays is None or self.sky is None or not self.config.sky_colour_match:
             return self.appearance_from(l_s, l_b)
         if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
