@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from warpsky.config import LossConfig
-from warpsky.losses import masked_dssim, mutual_distillation, sky_aware_loss, total_variation
+from warpsky.losses import masked_dssim, mutual_distillation, photometric_loss, sky_aware_loss, total_variation
 from warpsky.models.compose import compose_sky, pixel_ray_directions
 from warpsky.ops.pixel_losses import pixel_losses
 from warpsky.reference import quat_to_rotation
@@ -127,6 +127,31 @@ def test_sky_aware_loss_weights_and_switches():
     assert set(t_off) == {"l1", "dssim", "total"}
     assert t_off["l1"] == pixel_losses(pred, target, None, mask_transient=False, static_term=False).l1
     assert t_off["l1"] == (pred - target).abs().mean()
+
+
+def test_photometric_loss_is_the_training_losss_l1_and_dssim_terms():
+    """What a test-time fit of the appearance minimises: training's 0.8 L1 + 0.2 D-SSIM on the
+    non-transient pixels (the opacity terms left out), also with another configuration's weights."""
+    g = torch.Generator().manual_seed(4)
+    pred, target = torch.rand(10, 12, 3, generator=g), torch.rand(10, 12, 3, generator=g)
+    alpha, sky = torch.rand(10, 12, 1, generator=g), torch.zeros(10, 12)
+    sky[:3] = 1
+    transient = torch.zeros(10, 12)
+    transient[5:8, 2:9] = 1
+    for cfg in (LossConfig(), LossConfig(lambda_l1=0.5, lambda_ssim=0.5, ssim_window=7),
+                LossConfig(pseudo_masks=False, mutual_distillation=False)):
+        t = sky_aware_loss(pred, target, alpha, transient, sky, None, None, None, cfg)
+        got = photometric_loss(pred, target, transient, cfg)
+        torch.testing.assert_close(got, cfg.lambda_l1 * t["l1"] + cfg.lambda_ssim * t["dssim"], rtol=0, atol=0)
+    keep = 1 - transient
+    torch.testing.assert_close(photometric_loss(pred, target, transient),
+                               0.8 * pixel_losses(pred, target, transient).l1 + 0.2 * masked_dssim(pred, target, keep))
+    # transient pixels do not count; without pseudo masks they do (and the mask may be None)
+    moved = pred.clone()
+    moved[5:8, 2:9] = 1 - moved[5:8, 2:9]
+    assert photometric_loss(moved, target, transient) == photometric_loss(pred, target, transient)
+    unmasked = LossConfig(pseudo_masks=False)
+    assert photometric_loss(moved, target, None, unmasked) != photometric_loss(pred, target, None, unmasked)
 
 
 def test_compose_sky():

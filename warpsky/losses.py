@@ -52,6 +52,19 @@ def _dssim(pixels: PixelLosses, target: torch.Tensor, window: int) -> torch.Tens
     return 1.0 - (w * ssim).sum() / pixels.keep_weight
 
 
+def photometric_loss(pred: torch.Tensor, target: torch.Tensor, transient_mask: torch.Tensor | None,
+                     config: LossConfig | None = None) -> torch.Tensor:
+    """The photometric part of :func:`sky_aware_loss` alone, [] float32: lambda1 L1 + lambda2
+    (1 - SSIM) of ``pred`` [..., H, W, 3] (float32, differentiable) against the photo ``target``,
+    the pixels of ``transient_mask`` [..., H, W] left out (with ``LossConfig.pseudo_masks``; else
+    every pixel counts and the mask may be None). The same terms as training's, from the same
+    kernels, without the opacity terms: what a test-time fit of a photo's appearance codes
+    (:mod:`warpsky.appearance_fit`) minimises."""
+    cfg = config or LossConfig()
+    pixels = pixel_losses(pred, target, transient_mask, mask_transient=cfg.pseudo_masks)
+    return cfg.lambda_l1 * pixels.l1 + cfg.lambda_ssim * _dssim(pixels, target, cfg.ssim_window)
+
+
 def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tensor:
     """TV of a cubemap [..., 6, C, L, L]: mean squared difference of horizontally adjacent
     texels plus that of vertically adjacent texels.
