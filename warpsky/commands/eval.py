@@ -10,7 +10,8 @@ def register(subparsers) -> None:
         "eval",
         help="evaluate a run on its test photos (PSNR, SSIM, LPIPS if available, FPS); writes RUN_DIR/eval.json",
         description="Each test photo's appearance comes from its own photo through the encoders; --half uses the "
-        "left half for the appearance and scores the right half (NeRF-W protocol).",
+        "left half for the appearance and scores the right half (NeRF-W protocol); --half --fit-appearance STEPS "
+        "also fits the encoders' codes to the left half first (as NeRF-W and WildGaussians evaluate).",
     )
     p.add_argument("run_dir", help="run folder written by `warpsky train`")
     add_device_option(p)
@@ -27,6 +28,12 @@ def register(subparsers) -> None:
                    help="render and score at photos of this longer side [px] instead of the training size (a common "
                         "size for runs trained at different sizes; 0: full size; photos are never enlarged); writes "
                         "eval*_atPX.json (eval*_full_size.json for 0 and for a PX that no photo exceeds)")
+    p.add_argument("--fit-appearance", type=int, default=0, metavar="STEPS",
+                   help="with --half: fit each test photo's appearance codes (l_s, l_b) to its left half by STEPS "
+                        "Adam steps on the training's photometric loss before scoring the right half, everything "
+                        "else frozen (default 0: off); writes eval*_half_fitSTEPS.json beside the main report")
+    p.add_argument("--fit-rate", type=float, default=0.01, metavar="LR",
+                   help="Adam's learning rate for --fit-appearance (default 0.01)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -35,6 +42,7 @@ def run(args) -> int:
     from warpsky.eval import evaluate_run, markdown_table
 
     report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips,
-                          split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match, max_side=args.max_side)
+                          split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match,
+                          max_side=args.max_side, fit_steps=args.fit_appearance, fit_rate=args.fit_rate)
     print(markdown_table(report), end="")
     return 0
