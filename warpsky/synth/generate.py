@@ -200,8 +200,10 @@ def render_view(cam: dict, app: Appearance, occluders: list[dict], ss: int) -> d
     )
 
 
-def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points on the static surfaces seen by ``cams`` (random rays through random pixels), with
+def sample_points(cams: list[dict], labels: list[np.ndarray], count: int,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on the static surfaces seen by ``cams`` (random rays through random pixels, not
+    through a pixel that the photo's transients hide: ``labels``, its label map [H,W]), with
     their colour in the REFERENCE appearance: xyz [M,3] float32, rgb [M,3] in [0,1], and the
     index into ``cams`` of the camera whose ray found each point [M]; M = count."""
     statics = static_shapes()
@@ -210,7 +212,7 @@ def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tup
         if found >= count:
             break
         per = -(-2 * (count - found) // len(cams))
-        for c, cam in enumerate(cams):
+        for c, (cam, label) in enumerate(zip(cams, labels)):
             w, h, K = cam["width"], cam["height"], cam["K"]
             uv = rng.uniform([0, 0], [w, h], size=(per, 2))
             dc = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(per)], 1)
@@ -220,21 +222,26 @@ def sample_points(cams: list[dict], count: int, rng: np.random.Generator) -> tup
             o = torch.from_numpy(-R.T @ cam["viewmat"][:3, 3]).float().expand(per, 3).contiguous()
             t, n, i = cast(statics, o, d)
             surf = _Surface(statics, None, o, d, t, n, i)
-            xyz.append(surf.x[surf.hit])
-            rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[surf.hit])
-            src.append(torch.full((int(surf.hit.sum()),), c))
-            found += int(surf.hit.sum())
+            px = np.floor(uv).astype(int)
+            seen = surf.hit & torch.from_numpy(label[px[:, 1], px[:, 0]] != TRANSIENT)
+            xyz.append(surf.x[seen])
+            rgb.append(camera_response(REFERENCE, surf.radiance(REFERENCE))[seen])
+            src.append(torch.full((int(seen.sum()),), c))
+            found += int(seen.sum())
     # a random subset, not the first ``count``: those would all come from the first cameras
     keep = torch.from_numpy(rng.permutation(found)[:count])
     return torch.cat(xyz)[keep].numpy(), torch.cat(rgb)[keep].numpy(), torch.cat(src)[keep].numpy()
 
 
-def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: list[np.ndarray]) -> list[list[tuple[int, np.ndarray]]]:
+def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: list[np.ndarray],
+                  labels: list[np.ndarray]) -> list[list[tuple[int, np.ndarray]]]:
     """For each camera, the (point index, pixel uv) of the points it sees: those within 1 % of
-    its depth map, and always those its own rays found (``src`` = camera index per point)."""
+    its depth map of the static scene, and always those its own rays found (``src`` = camera
+    index per point); never one that a transient of the photo hides (label map [H,W]), as a real
+    SfM would not detect it there."""
     out = []
     hom = np.concatenate([xyz, np.ones((len(xyz), 1))], 1)
-    for c, (cam, depth) in enumerate(zip(cams, depths)):
+    for c, (cam, depth, label) in enumerate(zip(cams, depths, labels)):
         pc = hom @ cam["viewmat"].T
         z = pc[:, 2]
         uv = (pc[:, :3] @ cam["K"].T)[:, :2] / np.maximum(z, 1e-9)[:, None]
@@ -243,17 +250,20 @@ def _observations(xyz: np.ndarray, src: np.ndarray, cams: list[dict], depths: li
         px = np.floor(uv[idx]).astype(int)
         dz = depth[px[:, 1], px[:, 0]]
         ok = (np.isfinite(dz) & (np.abs(dz - z[idx]) < 0.01 * z[idx])) | (src[idx] == c)
+        ok &= label[px[:, 1], px[:, 0]] != TRANSIENT
         out.append([(int(j), uv[j]) for j in idx[ok]])
     return out
 
 
-def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray, src: np.ndarray, depths: list[np.ndarray]) -> None:
+def write_colmap(path: Path, cams: list[dict], xyz: np.ndarray, rgb: np.ndarray, src: np.ndarray, depths: list[np.ndarray],
+                 labels: list[np.ndarray]) -> None:
     """Write a COLMAP binary model: one PINHOLE camera per photo, true poses, points + tracks
-    (``src``: index into ``cams`` of the camera that found each point)."""
+    (``src``: index into ``cams`` of the camera that found each point; ``depths`` and ``labels``
+    [H,W] per photo: the static scene's z-depth and the true label map, for :func:`_observations`)."""
     pycolmap = import_pycolmap()
 
     rec = pycolmap.Reconstruction()
-    obs = _observations(xyz, src, cams, depths)
+    obs = _observations(xyz, src, cams, depths, labels)
     tracks = [pycolmap.Track() for _ in range(len(xyz))]
     for k, (cam, seen) in enumerate(zip(cams, obs), start=1):
         K = cam["K"]
@@ -303,7 +313,7 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
     reference_photo = next(n for n, s in split.items() if s == "train")
     meta = {"generator": asdict(cfg), "reference": REFERENCE.to_dict(), "reference_photo": reference_photo,
             "light_dir": light_dir().tolist(), "photos": {}}
-    rows, captions, depths = [], [], []
+    rows, captions, depths, labels = [], [], [], []
     sheet_every = max(1, -(-cfg.photos // CONTACT_SHEET_PHOTOS))
     with atomic_dir(out_dir) as tmp:
         for k, cam in enumerate(tqdm(cams, desc="rendering photos", unit="photo")):
@@ -321,6 +331,7 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
             (tmp / "truth" / "depth").mkdir(parents=True, exist_ok=True)
             np.save(tmp / "truth" / "depth" / f"{Path(name).stem}.npy", out["depth"].numpy().astype(np.float32))
             depths.append(out["depth"].numpy())
+            labels.append(out["labels"].numpy())
             meta["photos"][name] = {
                 "split": split[name],
                 "appearance": app.to_dict(),
@@ -335,8 +346,8 @@ def _generate(out_dir: Path, cfg: SynthConfig, overwrite: bool) -> Path:
                 rows.append([photo, overlay(photo, out["labels"].numpy()), _u8(out["clean"]), _u8(out["reference"])])
                 captions.append(f"{name} ({split[name]})")
         train = [i for i, c in enumerate(cams) if split[c["name"]] == "train"]
-        xyz, rgb, src = sample_points([cams[i] for i in train], cfg.points, rng)
-        write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths)
+        xyz, rgb, src = sample_points([cams[i] for i in train], [labels[i] for i in train], cfg.points, rng)
+        write_colmap(tmp / "sparse" / "0", cams, xyz, rgb, np.asarray(train)[src], depths, labels)
         write_nerfw_tsv(tmp / "split.tsv", split, dataset="warpsky-synth")
         write_text(tmp / "truth" / "appearance.json", json.dumps(meta, indent=1))
         write_text(tmp / "truth" / "README.md", f"# A generated in-the-wild scene (warpsky generate)\n\n{__doc__}")
