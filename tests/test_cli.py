@@ -269,6 +269,22 @@ def test_prepare_leaves_unreadable_photos_out_saying_so(synth_scene, tmp_path, c
     assert sorted(v.name for v in Scene.load(out).views) == names  # the new scene opens: its model lacks them too
 
 
+@pytest.mark.parametrize("flag", [None, "--track-check", "--no-track-check"])
+def test_prepare_track_check_flag(synth_scene, tmp_path, capsys, flag):
+    """Off by default for the masks backend, on when asked, and then reported."""
+    out = tmp_path / "prepared"
+    argv = ["prepare", str(synth_scene), "-o", str(out), "--backend", "masks", "--model", str(synth_scene / "masks")]
+    assert cli.main(argv + ([flag] if flag else [])) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("track check:")]
+    summary = json.loads((out / "prepare.json").read_text())
+    if flag == "--track-check":
+        assert lines == ["track check: 0 transient region(s) holding SfM points made static (0.0% of the pixels); "
+                         "0 photo(s) with too few static points to check"]
+        assert summary["track_check"]["regions"] == 0
+    else:
+        assert lines == [] and "track_check" not in summary
+
+
 # ---------------------------------------------------------------------------- TrainConfig flags and --config
 
 def test_every_train_config_field_has_a_typed_flag():

@@ -1,5 +1,6 @@
 import argparse
 import hashlib
+import json
 import os
 import shutil
 
@@ -52,6 +53,22 @@ def test_posed_pinhole_input_keeps_poses_and_masks_backend(tiny_synth, tmp_path)
     assert sum(share.values()) == pytest.approx(1.0)
     truth = np.mean([(np.asarray(Image.open(tiny_synth / "masks" / f"photo_{i:03d}.png")) == SKY).mean() for i in range(6)])
     assert share["sky"] == pytest.approx(truth)
+    assert "track_check" not in summary  # masks made elsewhere are taken as they are
+
+
+def test_track_check_reads_each_photos_tracked_keypoints(tiny_synth, tmp_path):
+    """Asked for, the check runs on masks of a folder too, with the keypoints of the scene's model."""
+    from warpsky.data.colmap import tracked_keypoints
+
+    summary = prepare_scene(tiny_synth, tmp_path / "scene", make_backend("masks", model=tiny_synth / "masks"),
+                            split=tiny_synth / "split.tsv", track_check=True)
+    tc = summary["track_check"]
+    assert sorted(tc["per_photo"]) == [f"photo_{i:03d}.png" for i in range(6)]
+    rec = read_model(tmp_path / "scene" / "sparse" / "0")
+    counts = [len(tracked_keypoints(im)) for im in rec.images.values()]
+    assert min(counts) > 0 and all(len(p) == 2 for im in rec.images.values() for p in tracked_keypoints(im))
+    # the generated masks' transients are objects that move between photos: none is tracked
+    assert tc["regions"] == 0 and tc["pixel_share"] == 0
 
 
 def test_bad_requests_are_refused(tiny_synth, tmp_path):
@@ -119,6 +136,11 @@ def test_distorted_statue_is_undistorted_and_segmented(tmp_path):
     assert 0.5 < np.mean(shares) < 0.95  # the statue stands in the sky
     with Image.open(out / "contact_sheet.png") as im:
         assert im.width > 300 and im.height >= 160
+    # DeepLab calls the statue a "person"; its regions hold SfM points, so most become static
+    summary = json.loads((out / "prepare.json").read_text())
+    tc = summary["track_check"]
+    assert tc["regions"] > 0 and not tc["unchecked"]
+    assert tc["pixel_share"] > summary["pixel_share"]["transient"]  # more than half of the segmenter's transients
 
 
 def test_unposed_sacre_coeur_photos_are_registered(tmp_path):
@@ -137,6 +159,7 @@ def test_unposed_sacre_coeur_photos_are_registered(tmp_path):
     centres = np.stack([v.camera_center.numpy() for v in s.views])
     assert np.linalg.norm(centres - centres.mean(0), axis=1).max() > 1e-2
     assert any((s.label_map(i) == TRANSIENT).mean() > 0.02 for i in range(10))
+    assert summary["track_check"]["regions"] == 0  # the crowds hold no tracked keypoint: they stay transient
 
 
 def test_vocab_tree_matching_needs_a_local_tree(tmp_path, monkeypatch):

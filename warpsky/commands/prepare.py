@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -29,6 +31,9 @@ def register(subparsers) -> None:
     p.add_argument("--matcher", default="auto", choices=["auto", "exhaustive", "vocabtree"],
                    help="SfM matching: auto = exhaustive up to 150 photos, else vocabulary tree")
     p.add_argument("--vocab-tree", help="COLMAP vocabulary tree file for --matcher vocabtree")
+    p.add_argument("--track-check", action=argparse.BooleanOptionalAction, default=None,
+                   help="relabel transient regions that hold SfM-tracked keypoints as static: what was matched across "
+                        "photos stood still (a statue the segmenter calls a person); default on, off for --backend masks")
     p.add_argument("--force", action="store_true", help="replace SCENE_DIR if it exists")
     p.set_defaults(run=run)
 
@@ -55,7 +60,7 @@ def run(args) -> int:
     segmentation = {"backend": args.backend, "model": model, "classes": args.classes}
     summary = prepare_scene(args.photos, args.out, backend, split=split, overwrite=args.force, segmentation=segmentation,
                             sfm_options={"max_image_size": args.max_image_size, "matcher": args.matcher,
-                                         "vocab_tree": args.vocab_tree})
+                                         "vocab_tree": args.vocab_tree}, track_check=args.track_check)
     if summary["left_out"]:
         print(f"warning: left {len(summary['left_out'])} photo(s) that cannot be read out of the scene: "
               f"{'; '.join(summary['left_out'].values())}", file=sys.stderr)
@@ -66,4 +71,8 @@ def run(args) -> int:
     print(f"{args.out}: {summary['registered']} of {summary['photos']} photos registered ({summary['posed_by']}), "
           f"{summary['test']} test; pixels sky {share['sky']:.1%}, static {share['static']:.1%}, "
           f"transient {share['transient']:.1%}; contact sheet {Path(args.out) / 'contact_sheet.png'}")
+    if "track_check" in summary:
+        tc = summary["track_check"]
+        print(f"track check: {tc['regions']} transient region(s) holding SfM points made static ({tc['pixel_share']:.1%} "
+              f"of the pixels); {len(tc['unchecked'])} photo(s) with too few static points to check")
     return 0

@@ -140,6 +140,14 @@ def sparse_points(rec) -> tuple[np.ndarray, np.ndarray]:
     return xyz, rgb
 
 
+def tracked_keypoints(image) -> np.ndarray:
+    """Keypoints [K,2] float64 (x, y) [px] of a registered pycolmap image that belong to a
+    triangulated 3D point, i.e. were matched in other photos consistently with the poses (COLMAP's
+    convention: the top-left pixel's centre at (0.5, 0.5))."""
+    xy = [p.xy for p in image.points2D if p.has_point3D()]
+    return np.array(xy, dtype=np.float64).reshape(-1, 2)
+
+
 def _model_key(sparse_dir: Path, image_dir: Path) -> str:
     """A key that changes when the model files or the image folder's path change."""
     h = hashlib.sha256(str(image_dir.resolve()).encode())

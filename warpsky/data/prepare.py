@@ -84,6 +84,7 @@ def prepare_scene(
     overwrite: bool = False,
     sfm_options: dict | None = None,
     segmentation: dict | None = None,
+    track_check: bool | None = None,
 ) -> dict:
     """Write the scene folder ``out_dir`` from ``input_dir``; returns the summary dict.
 
@@ -95,7 +96,11 @@ def prepare_scene(
     ``segmentation``: how ``backend`` was made (``{"backend", "model", "classes"}``, as for
     :func:`warpsky.segment.backends.make_backend`), recorded in prepare.json so that
     ``warpsky render`` can segment a new photo the same way.
+    ``track_check``: relabel transient regions that hold SfM-tracked keypoints as static
+    (:mod:`warpsky.segment.tracks`); None (default): on, except for masks made elsewhere
+    (:class:`warpsky.segment.backends.MaskFolder`), which are taken as they are.
     """
+    from ..segment.backends import MaskFolder
     from .sfm import SfMError, list_photos, run_sfm
 
     input_dir, out_dir = check_folders(input_dir, out_dir, overwrite)
@@ -165,20 +170,26 @@ def prepare_scene(
             split_map = split_from_list(names, set(split) & set(names))
         write_nerfw_tsv(tmp / "split.tsv", {n: split_map[n] for n in names}, dataset=input_dir.name)
 
-        summary.update(segment_photos(tmp, names, backend))
+        if track_check is None:
+            track_check = not isinstance(backend, MaskFolder)
+        tracks = {im.name: colmap.tracked_keypoints(im) for im in rec.images.values() if im.has_pose} if track_check else None
+        summary.update(segment_photos(tmp, names, backend, tracks))
         summary["test"] = sum(split_map[n] == "test" for n in names)
         write_text(tmp / "prepare.json", json.dumps(summary, indent=1))
     return summary
 
 
-def segment_photos(scene_dir: Path, names: list[str], backend) -> dict:
-    """Run ``backend`` on each photo of ``scene_dir/images``, write ``masks/`` and the contact
-    sheet; returns the share of pixels per class over all photos and per photo."""
+def segment_photos(scene_dir: Path, names: list[str], backend, tracks: dict[str, np.ndarray] | None = None) -> dict:
+    """Run ``backend`` on each photo of ``scene_dir/images``, then the track check with each
+    photo's tracked keypoints [K,2] (``tracks``, by name; None: no check), write ``masks/`` and
+    the contact sheet; returns the share of pixels per class over all photos and per photo, and
+    with the check its ``track_check`` summary (regions and share of pixels made static)."""
     from ..segment.classes import CLASS_NAMES, save_label_map
     from ..segment.contact import contact_sheet, overlay
+    from ..segment.tracks import static_by_tracks
 
     totals = np.zeros(3)
-    per_photo = {}
+    per_photo, checked = {}, {}
     sheet_every = max(1, -(-len(names) // CONTACT_SHEET_PHOTOS))
     rows, captions = [], []
     for k, name in enumerate(tqdm(names, desc="pseudo masks", unit="photo")):
@@ -187,15 +198,26 @@ def segment_photos(scene_dir: Path, names: list[str], backend) -> dict:
         labels = backend(photo, name)
         if labels.shape != photo.shape[:2]:
             raise ValueError(f"the backend gave a {labels.shape} label map for {name}, which is {photo.shape[:2]}")
+        segmented = labels
+        if tracks is not None:
+            labels, checked[name] = static_by_tracks(labels, tracks[name])
         save_label_map(scene_dir / "masks" / mask_name(name), labels)
         counts = np.bincount(labels.reshape(-1), minlength=3)[:3]
         totals += counts
         per_photo[name] = {c: float(v) for c, v in zip(CLASS_NAMES, counts / labels.size)}
         if k % sheet_every == 0:
             thumb = np.asarray(Image.fromarray(photo).resize((max(1, photo.shape[1] * 160 // photo.shape[0]), 160), Image.Resampling.BOX))
-            lab = np.asarray(Image.fromarray(labels).resize(thumb.shape[1::-1], Image.Resampling.NEAREST))
-            rows.append([thumb, overlay(thumb, lab)])
+            shown = (segmented, labels) if tracks is not None else (labels,)
+            small = lambda m: np.asarray(Image.fromarray(m).resize(thumb.shape[1::-1], Image.Resampling.NEAREST))  # noqa: E731
+            rows.append([thumb] + [overlay(thumb, small(m)) for m in shown])
             captions.append(name)
-    contact_sheet(rows, captions, ["photo", "pseudo masks"], scene_dir / "contact_sheet.png", thumb_height=160,
+    headings = ["photo", "segmenter", "after the track check"] if tracks is not None else ["photo", "pseudo masks"]
+    contact_sheet(rows, captions, headings, scene_dir / "contact_sheet.png", thumb_height=160,
                   columns_of_rows=4, footer="pseudo masks: sky blue, static grey, transient red")
-    return {"pixel_share": {c: float(v) for c, v in zip(CLASS_NAMES, totals / totals.sum())}, "per_photo": per_photo}
+    summary = {"pixel_share": {c: float(v) for c, v in zip(CLASS_NAMES, totals / totals.sum())}, "per_photo": per_photo}
+    if tracks is not None:
+        summary["track_check"] = {"regions": sum(c["regions"] for c in checked.values()),
+                                  "pixel_share": sum(c["pixels"] for c in checked.values()) / totals.sum(),
+                                  "unchecked": sorted(n for n, c in checked.items() if not c["checked"]),
+                                  "per_photo": checked}
+    return summary
