@@ -171,6 +171,36 @@ def test_config_json_of_a_run_round_trips(tmp_path):
     assert RunConfig.from_dict({"model": {"cubemap_size": 8}}).model == ModelConfig(cubemap_size=8)
 
 
+def test_a_run_that_predates_a_key_reads_back_as_it_ran(tmp_path):
+    """A run's config.json without appearance_crop and lambda_sky_level was written before they
+    existed: it read whole photos and had no sky level term, so it resumes that way. A config
+    written by hand takes the defaults for the keys it leaves out."""
+    from warpsky.config import ADDED_SINCE_RUNS
+    from warpsky.run_folder import read_config_file
+
+    cfg = preset("default")
+    run = RunDir(tmp_path / "run")
+    run.create(tmp_path, cfg, "default", "cpu")
+    data = json.loads(run.config_path.read_text())
+    del data["train"]["appearance_crop"], data["loss"]["lambda_sky_level"]
+    run.config_path.write_text(json.dumps(data))
+    _, old = read_config_file(run.root)
+    assert old.train.appearance_crop == 1.0 and old.loss.lambda_sky_level == 0.0
+    assert old == dataclasses.replace(cfg.replace(appearance_crop=1.0),
+                                      loss=dataclasses.replace(cfg.loss, lambda_sky_level=0.0))
+    assert cfg.train.appearance_crop == 0.5 and cfg.loss.lambda_sky_level == 0.1  # the defaults differ
+    sections = {k: data[k] for k in ("train", "model", "loss")}  # the file also holds the run's meta keys
+    assert RunConfig.from_dict(sections, written_by_run=True) == old
+    by_hand = tmp_path / "mine.json"
+    by_hand.write_text(json.dumps({"train": {"seed": 4}}))
+    _, mine = read_config_file(by_hand)
+    assert mine == RunConfig().replace(seed=4)
+    # a key present in the file wins over the table
+    sections["train"]["appearance_crop"] = 0.7
+    assert RunConfig.from_dict(sections, written_by_run=True).train.appearance_crop == 0.7
+    assert set(ADDED_SINCE_RUNS) <= {"train", "model", "loss"}
+
+
 def test_bad_config_values_name_the_field():
     with pytest.raises(ValueError, match="unknown ModelConfig keys"):
         RunConfig.from_json(json.dumps({"model": {"cubemap_sise": 4}}))

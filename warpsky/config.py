@@ -3,7 +3,8 @@
 :class:`RunConfig` = :class:`TrainConfig` + :class:`ModelConfig` + :class:`LossConfig`. It is
 stored as ``RUN_DIR/config.json`` (plain ``json``, never ``eval``; :meth:`RunConfig.to_dict` /
 :meth:`RunConfig.from_dict`); unknown keys and wrong types raise ``ValueError``, absent keys take
-their defaults.
+their defaults (in a run's own config.json, the keys of :data:`ADDED_SINCE_RUNS` take the value
+that reproduces the run, which predates them).
 
 Every named configuration is a function of a RunConfig, so a run's config.json says what ran:
 
@@ -349,17 +350,32 @@ class RunConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: dict) -> RunConfig:
-        """The inverse of :meth:`to_dict`; absent sections and keys take their defaults."""
+    def from_dict(cls, data: dict, written_by_run: bool = False) -> RunConfig:
+        """The inverse of :meth:`to_dict`; absent sections and keys take their defaults, except,
+        with ``written_by_run`` (a run's config.json or checkpoint, which warpsky writes whole),
+        the keys of :data:`ADDED_SINCE_RUNS`: a run that lacks one predates it, and takes the
+        value that reproduces what it did."""
         if not isinstance(data, dict) or set(data) - {"train", "model", "loss"}:
             raise ValueError(f"run config must be a dict with keys 'train', 'model', 'loss', got {data!r:.200}")
-        return cls(train=dataclass_from_json(TrainConfig, data.get("train", {})),
-                   model=dataclass_from_json(ModelConfig, data.get("model", {})),
-                   loss=dataclass_from_json(LossConfig, data.get("loss", {})))
+        kinds = {"train": TrainConfig, "model": ModelConfig, "loss": LossConfig}
+        sections = {}
+        for name, kind in kinds.items():
+            values = data.get(name, {})
+            if written_by_run and isinstance(values, dict):
+                values = {**ADDED_SINCE_RUNS.get(name, {}), **values}
+            sections[name] = dataclass_from_json(kind, values)
+        return cls(**sections)
 
     @classmethod
     def from_json(cls, text: str) -> RunConfig:
         return cls.from_dict(json.loads(text))
+
+
+#: keys added after runs without them were written, by section, with the value that reproduces
+#: such a run (RunConfig.from_dict with ``written_by_run``): without the neural sky's level term
+#: (2026-12-20), reading whole photos (2026-12-21). A new key whose default changes what a run
+#: does goes here.
+ADDED_SINCE_RUNS = {"loss": {"lambda_sky_level": 0.0}, "train": {"appearance_crop": 1.0}}
 
 
 def dataclass_from_json(kind: type, values: dict):

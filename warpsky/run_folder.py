@@ -141,9 +141,11 @@ class RunDir:
 
 
 def read_config_file(path: str | os.PathLike) -> tuple[dict, RunConfig]:
-    """(meta, RunConfig) of a config.json: a run's (meta: :data:`META_KEYS`) or one written by
-    hand with only some of ``train``, ``model``, ``loss`` (meta values None; absent keys take
-    :class:`RunConfig`'s defaults). A run folder stands for its config.json. Errors name the file."""
+    """(meta, RunConfig) of a config.json: a run's (meta: :data:`META_KEYS`; keys it lacks
+    because it predates them take the value that reproduces it, warpsky.config.ADDED_SINCE_RUNS)
+    or one written by hand with only some of ``train``, ``model``, ``loss`` (meta values None;
+    absent keys take :class:`RunConfig`'s defaults). A run folder stands for its config.json.
+    Errors name the file."""
     path = Path(path)
     if path.is_dir():
         path = path / "config.json"
@@ -159,7 +161,7 @@ def read_config_file(path: str | os.PathLike) -> tuple[dict, RunConfig]:
         _check_version(data["version"], path)
     meta = {k: data.pop(k, None) for k in META_KEYS}
     try:
-        return meta, RunConfig.from_dict(data)
+        return meta, RunConfig.from_dict(data, written_by_run=meta["version"] is not None)
     except ValueError as exc:
         raise RunFolderError(f"{path}: {exc}") from None
 
@@ -211,7 +213,7 @@ def load_checkpoint(path: str | os.PathLike, cfg: RunConfig | None = None) -> di
         raise RunFolderError(f"{path} is not a warpsky checkpoint")
     _check_version(state.get("version"), path)
     try:
-        saved = RunConfig.from_dict(state["config"])
+        saved = RunConfig.from_dict(state["config"], written_by_run=True)
     except ValueError as exc:
         raise RunFolderError(f"{path}: {exc}") from None
     if cfg is not None and (saved.model, saved.loss, saved.train.baseline) != (cfg.model, cfg.loss, cfg.train.baseline):
