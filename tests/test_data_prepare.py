@@ -178,3 +178,24 @@ def test_vocab_tree_matching_needs_a_local_tree(tmp_path, monkeypatch):
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "vocab_tree_faiss_flickr100K_words256K.bin").write_bytes(b"")
     assert find_vocab_tree() == tmp_path / "models" / "vocab_tree_faiss_flickr100K_words256K.bin"
+
+
+def test_ctrl_c_during_sfm_keeps_the_scene_that_was_there(tiny_synth, tmp_path, monkeypatch):
+    """--force over a scene, then Ctrl-C while the photos are posed: the old scene stays whole and
+    no temporary folder is left beside it."""
+    from warpsky.data import sfm
+
+    out = tmp_path / "scene"
+    prepare_scene(tiny_synth, out, make_backend("masks", model=tiny_synth / "masks"), split=tiny_synth / "split.tsv")
+    before = tree_digest(out)
+    photos = tmp_path / "photos"
+    shutil.copytree(tiny_synth / "images", photos)  # no model: prepare must run SfM
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sfm, "run_sfm", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        prepare_scene(photos, out, make_backend("masks", model=tiny_synth / "masks"), overwrite=True)
+    assert tree_digest(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photos", "scene"]
