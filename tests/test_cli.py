@@ -269,9 +269,9 @@ def test_prepare_leaves_unreadable_photos_out_saying_so(synth_scene, tmp_path, c
     assert sorted(v.name for v in Scene.load(out).views) == names  # the new scene opens: its model lacks them too
 
 
-@pytest.mark.parametrize("flag", [None, "--track-check", "--no-track-check"])
+@pytest.mark.parametrize("flag", [None, "--track-check"])
 def test_prepare_track_check_flag(synth_scene, tmp_path, capsys, flag):
-    """Off by default for the masks backend, on when asked, and then reported."""
+    """Off by default, on when asked, and then reported."""
     out = tmp_path / "prepared"
     argv = ["prepare", str(synth_scene), "-o", str(out), "--backend", "masks", "--model", str(synth_scene / "masks")]
     assert cli.main(argv + ([flag] if flag else [])) == 0

@@ -53,11 +53,11 @@ def test_posed_pinhole_input_keeps_poses_and_masks_backend(tiny_synth, tmp_path)
     assert sum(share.values()) == pytest.approx(1.0)
     truth = np.mean([(np.asarray(Image.open(tiny_synth / "masks" / f"photo_{i:03d}.png")) == SKY).mean() for i in range(6)])
     assert share["sky"] == pytest.approx(truth)
-    assert "track_check" not in summary  # masks made elsewhere are taken as they are
+    assert "track_check" not in summary  # off unless asked for
 
 
 def test_track_check_reads_each_photos_tracked_keypoints(tiny_synth, tmp_path):
-    """Asked for, the check runs on masks of a folder too, with the keypoints of the scene's model."""
+    """Asked for, the check runs (on masks of a folder too) with the keypoints of the scene's model."""
     from warpsky.data.colmap import tracked_keypoints
 
     summary = prepare_scene(tiny_synth, tmp_path / "scene", make_backend("masks", model=tiny_synth / "masks"),
@@ -120,7 +120,7 @@ def test_distorted_statue_is_undistorted_and_segmented(tmp_path):
     parser = argparse.ArgumentParser()
     cmd.register(parser.add_subparsers())
     args = parser.parse_args(["prepare", str(tmp_path / "in"), "-o", str(tmp_path / "scene"), "--model", str(DEEPLAB),
-                              "--test-every", "2"])
+                              "--test-every", "2", "--track-check"])
     assert args.run(args) == 0
     out = tmp_path / "scene"
     model = read_model(out / "sparse" / "0")
@@ -140,7 +140,7 @@ def test_distorted_statue_is_undistorted_and_segmented(tmp_path):
     summary = json.loads((out / "prepare.json").read_text())
     tc = summary["track_check"]
     assert tc["regions"] > 0 and not tc["unchecked"]
-    assert tc["pixel_share"] > summary["pixel_share"]["transient"]  # more than half of the segmenter's transients
+    assert tc["pixel_share"] > 0.01  # of all pixels; the segmenter calls about 4 % of them transient
 
 
 def test_unposed_sacre_coeur_photos_are_registered(tmp_path):
@@ -148,7 +148,7 @@ def test_unposed_sacre_coeur_photos_are_registered(tmp_path):
     need(SACRE_COEUR)
     need(DEEPLAB)
     summary = prepare_scene(SACRE_COEUR, tmp_path / "sc", make_backend("deeplab-ade20k", model=DEEPLAB),
-                            sfm_options={"max_image_size": 800})
+                            sfm_options={"max_image_size": 800}, track_check=True)
     assert summary["posed_by"] == "pycolmap" and summary["photos"] == 10 and summary["registered"] == 10
     s = Scene.load(tmp_path / "sc", max_side=64)
     assert len(s) == 10 and s.points.shape[0] > 500

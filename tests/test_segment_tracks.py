@@ -85,3 +85,20 @@ def test_bad_input_is_named():
         static_by_tracks(lab + 3, pts)
     with pytest.raises(ValueError, match="positive"):
         TrackCheck(min_ratio=0)
+
+
+def test_a_band_along_sky_and_transient_stays_transient():
+    """A tracked region against the sky keeps a band of border x 200 px = 10 px transient on that
+    side; its sides against static pixels become static to the edge."""
+    lab = np.full((200, 200), STATIC, dtype=np.uint8)
+    lab[:50] = SKY
+    lab[50:100, 50:100] = TRANSIENT  # touches the sky along row 50
+    pts = np.concatenate([grid_points(range(100, 200), range(0, 200), 5), grid_points(range(50, 100), range(50, 100), 5)])
+    out, report = static_by_tracks(lab, pts, TrackCheck(border=0.05))
+    assert report["regions"] == 1
+    np.testing.assert_array_equal(out[50:60, 50:100], TRANSIENT)  # within 10 px of the sky
+    np.testing.assert_array_equal(out[60:100, 50:100], STATIC)
+    assert report["pixels"] == 40 * 50
+    np.testing.assert_array_equal(out[:50], SKY)
+    plain, r0 = static_by_tracks(lab, pts, TrackCheck(border=0))
+    assert (plain[50:100, 50:100] == STATIC).all() and r0["pixels"] == 50 * 50

@@ -102,7 +102,7 @@ def last_step(run: Run) -> int | None:
 def run_all(runs: list[Run], device: str, fit: int, parallel: int) -> dict[Run, int]:
     """Run every run's commands in order, ``parallel`` runs at a time; {run: exit status}."""
     waiting, active, done = list(runs), {}, {}
-    with tqdm(total=len(runs), desc="runs", unit="run") as bar:
+    with tqdm(total=len(runs), desc="runs", unit="run", mininterval=5) as bar:
         while waiting or active:
             while waiting and len(active) < parallel:
                 r = waiting.pop(0)

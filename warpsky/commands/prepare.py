@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
-
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -31,9 +29,9 @@ def register(subparsers) -> None:
     p.add_argument("--matcher", default="auto", choices=["auto", "exhaustive", "vocabtree"],
                    help="SfM matching: auto = exhaustive up to 150 photos, else vocabulary tree")
     p.add_argument("--vocab-tree", help="COLMAP vocabulary tree file for --matcher vocabtree")
-    p.add_argument("--track-check", action=argparse.BooleanOptionalAction, default=None,
+    p.add_argument("--track-check", action="store_true",
                    help="relabel transient regions that hold SfM-tracked keypoints as static: what was matched across "
-                        "photos stood still (a statue the segmenter calls a person); default on, off for --backend masks")
+                        "photos stood still (a statue the segmenter calls a person); off by default (docs/data.md)")
     p.add_argument("--force", action="store_true", help="replace SCENE_DIR if it exists")
     p.set_defaults(run=run)
 

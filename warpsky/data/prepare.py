@@ -84,7 +84,7 @@ def prepare_scene(
     overwrite: bool = False,
     sfm_options: dict | None = None,
     segmentation: dict | None = None,
-    track_check: bool | None = None,
+    track_check: bool = False,
 ) -> dict:
     """Write the scene folder ``out_dir`` from ``input_dir``; returns the summary dict.
 
@@ -97,10 +97,8 @@ def prepare_scene(
     :func:`warpsky.segment.backends.make_backend`), recorded in prepare.json so that
     ``warpsky render`` can segment a new photo the same way.
     ``track_check``: relabel transient regions that hold SfM-tracked keypoints as static
-    (:mod:`warpsky.segment.tracks`); None (default): on, except for masks made elsewhere
-    (:class:`warpsky.segment.backends.MaskFolder`), which are taken as they are.
+    (:mod:`warpsky.segment.tracks`; off by default, docs/data.md says why).
     """
-    from ..segment.backends import MaskFolder
     from .sfm import SfMError, list_photos, run_sfm
 
     input_dir, out_dir = check_folders(input_dir, out_dir, overwrite)
@@ -170,8 +168,6 @@ def prepare_scene(
             split_map = split_from_list(names, set(split) & set(names))
         write_nerfw_tsv(tmp / "split.tsv", {n: split_map[n] for n in names}, dataset=input_dir.name)
 
-        if track_check is None:
-            track_check = not isinstance(backend, MaskFolder)
         tracks = {im.name: colmap.tracked_keypoints(im) for im in rec.images.values() if im.has_pose} if track_check else None
         summary.update(segment_photos(tmp, names, backend, tracks))
         summary["test"] = sum(split_map[n] == "test" for n in names)

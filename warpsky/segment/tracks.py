@@ -11,10 +11,15 @@ densely as the static regions).
 
 The check, per photo: each connected region (8-neighbours) of transient pixels whose tracked
 keypoints are at least ``min_points`` and at least ``min_ratio`` times as dense as on the
-photo's static pixels is relabelled static. Sky is never relabelled: the sky's border with the
+photo's static pixels is relabelled static, but for a band along its border with sky or
+transient pixels (``TrackCheck.border``), where the segmenter's coarse outline may hold sky.
+Sky is never relabelled: the sky's border with the
 building holds tracked keypoints that belong to the building. A photo with fewer than
 ``min_reference`` tracked keypoints on its static pixels is left as it is (no density to
 compare with).
+
+Off by default (``warpsky prepare --track-check``): on held-out training photos of the statue it
+did not gain (docs/results.md).
 """
 
 from __future__ import annotations
@@ -28,17 +33,23 @@ from .classes import STATIC, TRANSIENT, check_label_map
 
 @dataclass(frozen=True)
 class TrackCheck:
-    """Thresholds of the check (module doc). The defaults were set from the statue's and the
-    Sacre Coeur's keypoint counts before any training run: a region as dense as the static
-    pixels has ratio about 1, a crowd 0."""
+    """Thresholds of the check (module doc). ``min_points``, ``min_ratio`` and
+    ``min_reference`` were set from the statue's and the Sacre Coeur's keypoint counts before any
+    training run (a region as dense as the static pixels has ratio about 1, a crowd 0);
+    ``border`` after runs on held-out training photos (tools/validation_scene.py)."""
 
     min_points: int = 3
     min_ratio: float = 0.5
     min_reference: int = 10
+    border: float = 0.01
+    """Width of the band, as a fraction of the photo's longer side, along a relabelled region's
+    border with sky or transient pixels that stays transient: the segmenter's outline is
+    coarse (DeepLab labels at 513 px), and a static pixel there that is in fact sky would get
+    the static opacity term."""
 
     def __post_init__(self):
-        if self.min_points < 1 or self.min_reference < 1 or not self.min_ratio > 0:
-            raise ValueError(f"track check thresholds must be positive, got {self}")
+        if self.min_points < 1 or self.min_reference < 1 or not self.min_ratio > 0 or not 0 <= self.border < 0.5:
+            raise ValueError(f"track check thresholds must be positive (border in [0, 0.5)), got {self}")
 
 
 def keypoint_pixels(keypoints: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -76,4 +87,10 @@ def static_by_tracks(labels: np.ndarray, keypoints: np.ndarray, check: TrackChec
     out = labels.copy()
     flipped = keep[regions]
     out[flipped] = STATIC
+    width = check.border * max(labels.shape)
+    if width > 0 and flipped.any():
+        near_other = ndimage.distance_transform_edt(out == STATIC) <= width  # within the band of sky / transient
+        band = flipped & near_other
+        out[band] = TRANSIENT
+        flipped &= ~band
     return out, {"regions": int(keep.sum()), "pixels": int(flipped.sum()), "checked": True}
