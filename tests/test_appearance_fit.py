@@ -137,6 +137,8 @@ def test_bad_flags_and_runs_without_codes_are_refused(opened, fit_run, synth_sce
           "--fit-appearance must be a whole number of steps >= 0 (0: no fit), got -2")
     fails(["eval", str(fit_run), "--half", "--fit-appearance", "3", "--fit-rate", "0", "--no-lpips"],
           "--fit-rate must be a finite number > 0, got 0.0")
+    fails(["eval", str(fit_run), "--half", "--fit-rate", "0.1", "--no-lpips"],
+          "--fit-rate sets the rate of --fit-appearance STEPS, which is not given")
     # a plain 3DGS run has no codes: refused before anything is written
     baseline = tmp_path / "baseline"
     train(synth_scene, baseline, as_baseline(preset("fast").replace(iterations=2, max_side=32)), preset="fast",

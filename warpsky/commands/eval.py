@@ -32,7 +32,7 @@ def register(subparsers) -> None:
                    help="with --half: fit each test photo's appearance codes (l_s, l_b) to its left half by STEPS "
                         "Adam steps on the training's photometric loss before scoring the right half, everything "
                         "else frozen (default 0: off); writes eval*_half_fitSTEPS.json beside the main report")
-    p.add_argument("--fit-rate", type=float, default=0.01, metavar="LR",
+    p.add_argument("--fit-rate", type=float, default=None, metavar="LR",
                    help="Adam's learning rate for --fit-appearance (default 0.01)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -41,8 +41,11 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from warpsky.eval import evaluate_run, markdown_table
 
+    if args.fit_rate is not None and not args.fit_appearance:
+        raise ValueError("--fit-rate sets the rate of --fit-appearance STEPS, which is not given")
+    rate = {} if args.fit_rate is None else {"fit_rate": args.fit_rate}
     report = evaluate_run(args.run_dir, args.device, half=args.half, target=args.target, with_lpips=not args.no_lpips,
                           split=args.split, progress=not args.quiet, colour_match=not args.no_colour_match,
-                          max_side=args.max_side, fit_steps=args.fit_appearance, fit_rate=args.fit_rate)
+                          max_side=args.max_side, fit_steps=args.fit_appearance, **rate)
     print(markdown_table(report), end="")
     return 0
