@@ -23,6 +23,7 @@ from pathlib import Path
 
 from warpsky.atomic import atomic_dir, write_text
 from warpsky.data import colmap
+from warpsky.data.prepare import find_model
 from warpsky.data.scene import Scene
 from warpsky.data.split import split_every_k, write_nerfw_tsv
 
@@ -39,8 +40,7 @@ def validation_scene(scene_dir: str | os.PathLike, out_dir: str | os.PathLike, e
     held = sorted(n for n, s in split.items() if s == "test")
     if len(held) == len(train):
         raise ValueError(f"{scene_dir} has {len(train)} training photo(s): none would be left to train on")
-    sparse = scene_dir / "sparse" / "0" if (scene_dir / "sparse" / "0").is_dir() else scene_dir / "sparse"
-    rec = colmap.read_model(sparse)
+    rec = colmap.read_model(find_model(scene_dir))
     for im in list(rec.images.values()):
         if im.name in test:
             rec.deregister_frame(im.frame_id)
