@@ -39,6 +39,18 @@ def opened(fit_run):
     return open_run(fit_run)
 
 
+@pytest.fixture
+def device_run(device, synth_scene, tmp_path, request):
+    """The tiny run on the CPU; on another device a tiny run trained there (the session's run
+    trains with Warp's CPU kernels, which a Warp built without its CPU compiler lacks)."""
+    if device.type == "cpu":
+        return request.getfixturevalue("fit_run")
+    run = tmp_path / "run"
+    train(synth_scene, run, preset("fast").replace(iterations=5, max_side=32), preset="fast", device=str(device),
+          progress=False)
+    return run
+
+
 def held_out_views(run) -> list[dict]:
     return [run.view(i) for i in run.scene.indices("test")]
 
@@ -72,8 +84,8 @@ def test_zero_steps_is_the_feed_forward_half_protocol(opened, fit_run):
     assert "fit_loss_before" not in report["rows"][0] and not list(fit_run.glob("eval_half_fit*"))
 
 
-def test_the_fit_lowers_the_left_half_loss_and_moves_no_parameter(fit_run, device):
-    opened = open_run(fit_run, device)
+def test_the_fit_lowers_the_left_half_loss_and_moves_no_parameter(device_run, device):
+    opened = open_run(device_run, device)
     model = opened.model
     saved = {name: p.detach().clone() for name, p in model.named_parameters()}
     assert len(saved) > 10 and all(p.requires_grad for _, p in model.named_parameters())
