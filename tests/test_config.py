@@ -201,6 +201,22 @@ def test_a_run_that_predates_a_key_reads_back_as_it_ran(tmp_path):
     assert set(ADDED_SINCE_RUNS) <= {"train", "model", "loss"}
 
 
+def test_every_key_added_since_runs_reads_back_other_than_its_default():
+    """Each entry of ADDED_SINCE_RUNS names a real field and differs from its default (else it
+    would not be needed); a run's file without the colour matches' keys loads with both off."""
+    from warpsky.config import ADDED_SINCE_RUNS
+
+    defaults = RunConfig().to_dict()
+    for section, keys in ADDED_SINCE_RUNS.items():
+        for key, value in keys.items():
+            assert key in defaults[section] and defaults[section][key] != value, (section, key)
+    sections = RunConfig().to_dict()
+    del sections["model"]["sky_colour_match"], sections["model"]["building_colour_match"]
+    old = RunConfig.from_dict(sections, written_by_run=True).model
+    assert not old.sky_colour_match and not old.building_colour_match
+    assert RunConfig.from_dict(sections).model == ModelConfig()
+
+
 def test_bad_config_values_name_the_field():
     with pytest.raises(ValueError, match="unknown ModelConfig keys"):
         RunConfig.from_json(json.dumps({"model": {"cubemap_sise": 4}}))

@@ -371,11 +371,14 @@ class RunConfig:
         return cls.from_dict(json.loads(text))
 
 
-#: keys added after runs without them were written, by section, with the value that reproduces
-#: such a run (RunConfig.from_dict with ``written_by_run``): without the neural sky's level term
-#: (2026-12-20), reading whole photos (2026-12-21). A new key whose default changes what a run
-#: does goes here.
-ADDED_SINCE_RUNS = {"loss": {"lambda_sky_level": 0.0}, "train": {"appearance_crop": 1.0}}
+#: keys added after runs without them were written (run folders of RUN_VERSION 2, since
+#: 2026-12-15 17:36 UTC), by section, with the value that reproduces such a run (RunConfig.from_dict
+#: with ``written_by_run``): without the sky colour match (2026-12-15 18:21) and the building
+#: colour match (19:49), without the neural sky's level term (2026-12-20), reading whole photos
+#: (2026-12-21). The keys added since with a default that does what runs did before (batch_size
+#: 1, lr_pose 0) need no entry. A new key whose default changes what a run does goes here.
+ADDED_SINCE_RUNS = {"model": {"sky_colour_match": False, "building_colour_match": False},
+                    "loss": {"lambda_sky_level": 0.0}, "train": {"appearance_crop": 1.0}}
 
 
 def dataclass_from_json(kind: type, values: dict):
