@@ -22,7 +22,10 @@ slower than the timed ones; read the shares, not the sums). ``--host-profile N``
 steps under cProfile (the Python functions with the most time of their own) and N under
 torch.profiler (the torch ops by host time, and the device time per step), and on CUDA one step with
 torch's sync debug mode, which lists where a step waits for the device: where the host time of a
-step goes, which the per-stage table cannot split. ``--eval`` scores each run's Gaussians on the
+step goes, which the per-stage table cannot split. ``--count-ops N`` then counts the torch ops (and
+Warp launches) of N more steps by phase (forward, backward, after) and by the warpsky function
+that issued them (``tools/op_count.py``; no GPU needed: on the CPU, kornia's SSIM and a fused
+Adam stand in for CUDA's fused SSIM and Adam). ``--eval`` scores each run's Gaussians on the
 scene's test photos at the end (``warpsky.eval.evaluate_views``, full and NeRF-W half protocols;
 gsplat's Gaussians are rendered by warpsky's rasteriser for it, whose images differ from gsplat's by
 about 1e-3).
@@ -43,6 +46,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_raster import machine_line  # noqa: E402
+from op_count import count_ops  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ("gsplat", "baseline", "method")
@@ -180,7 +184,8 @@ def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device):
     from warpsky.run_folder import open_scene
     from warpsky.train.loop import Trainer
 
-    cfg = with_iterations(preset("default"), args.iterations + args.profile_steps + 2 * args.host_profile + 1)
+    steps = args.iterations + args.profile_steps + 2 * args.host_profile + args.count_ops + 1
+    cfg = with_iterations(preset("default"), steps)
     cfg = cfg.replace(max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
@@ -249,6 +254,8 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     profile_warpsky(trainer, clock, args.profile_steps)
     if args.host_profile:
         print(f"host profile, warpsky {kind}:\n" + host_profile(trainer.train_step, args.host_profile, device), flush=True)
+    if args.count_ops:
+        print(f"op count, warpsky {kind}:\n" + count_ops(trainer.train_step, args.count_ops), flush=True)
     scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
     return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
                 gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)
@@ -365,6 +372,8 @@ def main() -> None:
     ap.add_argument("--profile-steps", type=int, default=100, help="steps with per-stage timing after the timed ones")
     ap.add_argument("--host-profile", type=int, default=0, metavar="N",
                     help="after the profiled steps, N steps under cProfile and N under torch.profiler (printed)")
+    ap.add_argument("--count-ops", type=int, default=0, metavar="N",
+                    help="then N steps with their torch ops and Warp launches counted per warpsky function (printed)")
     ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
     ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     ap.add_argument("--seed", type=int, default=0)
