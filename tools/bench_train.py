@@ -22,13 +22,20 @@ slower than the timed ones; read the shares, not the sums). ``--host-profile N``
 steps under cProfile (the Python functions with the most time of their own) and N under
 torch.profiler (the torch ops by host time, and the device time per step), and on CUDA one step with
 torch's sync debug mode, which lists where a step waits for the device: where the host time of a
-step goes, which the per-stage table cannot split. ``--count-ops N`` then counts the torch ops (and
-Warp launches) of N more steps by phase (forward, backward, after) and by the warpsky function
-that issued them (``tools/op_count.py``; no GPU needed: on the CPU, kornia's SSIM and a fused
-Adam stand in for CUDA's fused SSIM and Adam). ``--eval`` scores each run's Gaussians on the
+step goes, which the per-stage table cannot split. ``--eval`` scores each run's Gaussians on the
 scene's test photos at the end (``warpsky.eval.evaluate_views``, full and NeRF-W half protocols;
 gsplat's Gaussians are rendered by warpsky's rasteriser for it, whose images differ from gsplat's by
 about 1e-3).
+
+``--count-ops N`` times nothing: for each warpsky run it counts the torch ops (and Warp launches)
+of N steps by phase (forward, backward, after) and by the warpsky function that issued them
+(``tools/op_count.py``), on a trainer of the ``default`` preset with its own 30,000-step schedule
+after two uncounted steps (so no counted step refines), and prints the tables. No GPU needed:
+
+    python tools/bench_train.py SCENE --device cpu --max-side 64 --count-ops 4 --runs baseline method
+
+On the CPU kornia's SSIM (``warpsky.losses._dssim``, about 180 ops) stands in for CUDA's two
+fused launches.
 """
 
 from __future__ import annotations
@@ -178,14 +185,16 @@ def reset_peak(device: torch.device) -> None:
 
 # ---------------------------------------------------------------------------------------- warpsky
 
-def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device):
-    """A warpsky Trainer of the ``default`` preset at the benchmark's size and length."""
+def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device, iterations: int | None = None):
+    """A warpsky Trainer of the ``default`` preset at the benchmark's size and length (or its
+    schedule scaled to ``iterations`` steps; None: the preset's own)."""
     from warpsky.config import as_baseline, preset, with_iterations
     from warpsky.run_folder import open_scene
     from warpsky.train.loop import Trainer
 
-    steps = args.iterations + args.profile_steps + 2 * args.host_profile + args.count_ops + 1
-    cfg = with_iterations(preset("default"), steps)
+    cfg = preset("default")
+    if iterations is not None:
+        cfg = with_iterations(cfg, iterations)
     cfg = cfg.replace(max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
@@ -224,7 +233,8 @@ def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None
     gsplat among the runs, one gsplat rasterization of the trainer's Gaussians too: gsplat builds
     its CUDA extension at first use (112 s on an H100 on 2026-12-21, which fell inside gsplat's
     timed loop and gave it 3.4 it/s instead of about 130)."""
-    trainer = warpsky_trainer(scene_dir, "method" if "method" in args.runs else "baseline", args, device)
+    trainer = warpsky_trainer(scene_dir, "method" if "method" in args.runs else "baseline", args, device,
+                              total_steps(args))
     for _ in range(steps):
         trainer.train_step()
     if "gsplat" in args.runs:
@@ -240,8 +250,13 @@ def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None
     StageClock(device).sync()
 
 
+def total_steps(args) -> int:
+    """Steps a run takes: the timed, the profiled and the host-profiled ones, and one more."""
+    return args.iterations + args.profile_steps + 2 * args.host_profile + 1
+
+
 def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
-    trainer = warpsky_trainer(scene_dir, kind, args, device)
+    trainer = warpsky_trainer(scene_dir, kind, args, device, total_steps(args))
     reset_peak(device)
     clock = StageClock(device)
     clock.sync()
@@ -254,8 +269,6 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     profile_warpsky(trainer, clock, args.profile_steps)
     if args.host_profile:
         print(f"host profile, warpsky {kind}:\n" + host_profile(trainer.train_step, args.host_profile, device), flush=True)
-    if args.count_ops:
-        print(f"op count, warpsky {kind}:\n" + count_ops(trainer.train_step, args.count_ops), flush=True)
     scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
     return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
                 gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)
@@ -271,7 +284,7 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     from warpsky.model import sh_coefficients
     from warpsky.train.gaussians import exponential_lr, init_gaussians
 
-    trainer = warpsky_trainer(scene_dir, "baseline", args, device)  # scene, views and initial Gaussians
+    trainer = warpsky_trainer(scene_dir, "baseline", args, device, total_steps(args))  # scene, views, initial Gaussians
     ids, extent = trainer.train_ids, trainer.extent
     params = torch.nn.ParameterDict(init_gaussians(trainer.scene.points.to(device), trainer.scene.colors, 3, 0.1, None))
     t = trainer.cfg.train
@@ -288,7 +301,7 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     views = [trainer.view(i) for i in ids]
     generator = torch.Generator().manual_seed(args.seed)
     ones = None
-    total = args.iterations + args.profile_steps + 2 * args.host_profile + 1
+    total = total_steps(args)
 
     def step(i: int, clock: StageClock | None):
         nonlocal ones
@@ -342,6 +355,15 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
                 gaussians=params["means"].shape[0], stages=clock.table(), scores=scores)
 
 
+def count_warpsky(scene_dir: Path, kind: str, args, device: torch.device, warm: int = 2) -> str:
+    """The op table of ``args.count_ops`` steps of a warpsky run (module doc: ``--count-ops``)
+    after ``warm`` uncounted ones."""
+    trainer = warpsky_trainer(scene_dir, kind, args, device)
+    for _ in range(warm):
+        trainer.train_step()
+    return count_ops(trainer.train_step, args.count_ops)
+
+
 # ------------------------------------------------------------------------------------------ report
 
 def report(rows: list[dict], header: str) -> str:
@@ -373,7 +395,7 @@ def main() -> None:
     ap.add_argument("--host-profile", type=int, default=0, metavar="N",
                     help="after the profiled steps, N steps under cProfile and N under torch.profiler (printed)")
     ap.add_argument("--count-ops", type=int, default=0, metavar="N",
-                    help="then N steps with their torch ops and Warp launches counted per warpsky function (printed)")
+                    help="time nothing: count the torch ops and Warp launches of N steps per warpsky function")
     ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
     ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     ap.add_argument("--seed", type=int, default=0)
@@ -386,6 +408,10 @@ def main() -> None:
     header = (f"{machine_line(device)}; scene {args.scene.name}, long side {args.max_side} px, "
               f"{args.iterations:,} steps, seed {args.seed}")
     print(header, flush=True)
+    if args.count_ops:
+        for kind in (k for k in args.runs if k != "gsplat"):
+            print(f"op count, warpsky {kind}:\n" + count_warpsky(args.scene, kind, args, device), flush=True)
+        return
     warm_up(args.scene, args, device)
     rows = []
     for kind in args.runs:
