@@ -8,6 +8,7 @@ import torch
 from warpsky.config import LossConfig
 from warpsky.losses import masked_dssim, mutual_distillation, photometric_loss, sky_aware_loss, total_variation
 from warpsky.models.compose import compose_sky, pixel_ray_directions
+from warpsky.ops.cubemap import pad_cubemap
 from warpsky.ops.pixel_losses import pixel_losses
 from warpsky.reference import quat_to_rotation
 
@@ -89,6 +90,33 @@ def test_total_variation():
     one_face = torch.zeros(6, 1, L, L)
     one_face[4] = 1.0
     assert total_variation(one_face).item() == pytest.approx(2 * 4 * L / (6 * L * (L + 1)), rel=1e-6)
+
+
+def _padded_tv(cubemap):
+    """The seamless TV as it was computed before the convolution: the differences of pad_cubemap's
+    padded faces, each direction's mean."""
+    p = pad_cubemap(cubemap)
+    dx = p[..., 1:-1, 1:] - p[..., 1:-1, :-1]
+    dy = p[..., 1:, 1:-1] - p[..., :-1, 1:-1]
+    return dx.square().mean() + dy.square().mean()
+
+
+@pytest.mark.parametrize("shape", [(6, 3, 5, 5), (2, 6, 2, 4, 4), (6, 1, 1, 1)])
+def test_seamless_total_variation_matches_padded_differences(shape):
+    """The convolution of the padded rings gives the padded differences' TV and gradient: in
+    float64 to 1e-12, in float32 (training's) to float32 rounding; and passes gradcheck."""
+    g = torch.Generator().manual_seed(3)
+    cube = torch.rand(shape, generator=g, dtype=torch.float64, requires_grad=True)
+    want = _padded_tv(cube)
+    (want_grad,) = torch.autograd.grad(want, cube)
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
+        c = cube.detach().to(dtype).requires_grad_(True)
+        got = total_variation(c)
+        (grad,) = torch.autograd.grad(got, c)
+        assert got.dtype == dtype
+        assert abs(got.item() - want.item()) <= tol * want.item()
+        assert torch.allclose(grad.double(), want_grad, rtol=tol, atol=tol * want_grad.abs().max().item())
+    assert torch.autograd.gradcheck(total_variation, (cube,))
 
 
 def test_mutual_distillation():

@@ -13,7 +13,7 @@ import torch
 from kornia.metrics import ssim as kornia_ssim
 
 from warpsky.config import LossConfig
-from warpsky.ops.cubemap import pad_cubemap
+from warpsky.ops.cubemap import padded_rings
 from warpsky.ops.pixel_losses import PixelLosses, pixel_losses
 from warpsky.ops.ssim import ssim_map
 
@@ -70,19 +70,51 @@ def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tenso
     texels plus that of vertically adjacent texels.
 
     With ``seamless`` the pairs across the 12 face edges count too (each from both faces), via
-    the one-texel border of ``pad_cubemap``; without it, only pairs inside faces.
+    the one-texel border of :func:`~warpsky.ops.cubemap.padded_rings` (:func:`_seamless_tv`);
+    without it, only pairs inside faces.
     """
     if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
         raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
     if seamless:
-        p = pad_cubemap(cubemap)
-        dx = p[..., 1:-1, 1:] - p[..., 1:-1, :-1]
-        dy = p[..., 1:, 1:-1] - p[..., :-1, 1:-1]
-    else:
-        dx = cubemap[..., :, 1:] - cubemap[..., :, :-1]
-        dy = cubemap[..., 1:, :] - cubemap[..., :-1, :]
+        return _seamless_tv(cubemap)
+    dx = cubemap[..., :, 1:] - cubemap[..., :, :-1]
+    dy = cubemap[..., 1:, :] - cubemap[..., :-1, :]
     zero = cubemap.new_zeros(())
     return (dx.square().mean() if dx.numel() else zero) + (dy.square().mean() if dy.numel() else zero)
+
+
+def _seamless_tv(cubemap: torch.Tensor) -> torch.Tensor:
+    """:func:`total_variation` with the seams, [] in ``cubemap``'s dtype: both directions'
+    differences of the padded faces [M, 1, L+2, L+2] (M = B 6 C) as one 2 x 2 convolution, [M, 2,
+    L+1, L+1], their squares summed with :func:`_tv_weights` (each direction's mean over its M L
+    (L+1) pairs; 0 on the outputs that pair the ring's own texels). 6 ops forward and about as
+    many backward, whatever L (the TV term of every method step)."""
+    L = cubemap.shape[-1]
+    rings = padded_rings(cubemap).reshape(-1, 1, L + 2, L + 2)
+    diffs = torch.nn.functional.conv2d(rings, _difference_kernels(cubemap.dtype, cubemap.device))
+    return (diffs.square() * _tv_weights(L, rings.shape[0], cubemap.dtype, cubemap.device)).sum()
+
+
+@functools.lru_cache(maxsize=8)
+def _difference_kernels(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """[2, 1, 2, 2] cross-correlation kernels: output (r, s) is p[r, s+1] - p[r, s] (horizontal)
+    and p[r+1, s] - p[r, s] (vertical) of an input p. Made once per dtype and device."""
+    k = torch.zeros(2, 1, 2, 2, dtype=dtype)
+    k[0, 0, 0] = torch.tensor([-1.0, 1.0])
+    k[1, 0, :, 0] = torch.tensor([-1.0, 1.0])
+    return k.to(device)
+
+
+@functools.lru_cache(maxsize=8)
+def _tv_weights(L: int, m: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """[2, L+1, L+1] weights of :func:`_seamless_tv`'s squared differences of m padded faces of
+    L + 2 texels: 1 / (m L (L+1)) on the pairs of the TV (horizontal: the rows of the face,
+    1..L; vertical: its columns, 1..L), 0 on those along the ring (row 0, column 0), which pair
+    border texels with each other. Made once per size, dtype and device."""
+    w = torch.full((2, L + 1, L + 1), 1.0 / (m * L * (L + 1)), dtype=torch.float64)
+    w[0, 0, :] = 0.0
+    w[1, :, 0] = 0.0
+    return w.to(device, dtype)
 
 
 def mutual_distillation(l_s: torch.Tensor, l_b: torch.Tensor) -> torch.Tensor:

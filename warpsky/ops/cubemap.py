@@ -9,7 +9,8 @@ seamless across face edges and corners.
 * :func:`cubemap_lookup_torch` is its pure-torch twin (any float dtype; used by the tests in
   float64), which fills a one-texel border from the neighbouring faces and samples that.
 * :func:`cubemap_directions` gives the unit direction of every texel centre.
-* :func:`pad_cubemap` adds the seamless one-texel border that the twin samples and the TV loss
+* :func:`pad_cubemap` adds the seamless one-texel border that the twin samples;
+  :func:`padded_rings` the same border without the corners' means, which the TV loss
   differentiates across face edges.
 """
 
@@ -26,7 +27,7 @@ from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup
 from .interop import on_stream, to_warp_array
 
 __all__ = ["FACE_BASES", "FACE_NAMES", "cubemap_directions", "cubemap_lookup", "cubemap_lookup_torch", "face_coords",
-           "face_of", "face_point", "pad_cubemap"]
+           "face_of", "face_point", "pad_cubemap", "padded_rings"]
 
 @functools.lru_cache(maxsize=8)
 def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -57,6 +58,29 @@ def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Te
     return source.reshape(-1), corners, torch.stack(corner_sources, dim=1).reshape(-1)
 
 
+def _face_texels(cubemap: torch.Tensor) -> torch.Tensor:
+    """[B, C, 6 L^2]: the texels of ``cubemap`` [..., 6, C, L, L] per channel, face-major (the
+    flat order of :func:`_border_source`'s indices); B the product of the leading dimensions."""
+    six, C, L = cubemap.shape[-4:-1]
+    return cubemap.reshape(-1, six, C, L * L).transpose(1, 2).reshape(-1, C, six * L * L)
+
+
+def _rings(texels: torch.Tensor, L: int) -> torch.Tensor:
+    """[B, C, 6 (L+2)^2]: the padded faces of :func:`_face_texels`' ``texels``, every border
+    texel from its ``_border_source`` (the corners not yet the cube corners' means)."""
+    return texels.index_select(-1, _border_source(L, texels.device)[0])
+
+
+def padded_rings(cubemap: torch.Tensor) -> torch.Tensor:
+    """[B, C, 6, L+2, L+2] (B the product of the leading dimensions, channel-major): every face of
+    ``cubemap`` [..., 6, C, L, L] with its one-texel border ring of edge texels taken from the
+    adjacent faces, as in :func:`pad_cubemap`, but each ring's four corner texels not the cube
+    corners' means (each holds one neighbouring texel): for readers of the edges only, as the
+    TV loss. One copy and one gather (pure torch, differentiable)."""
+    L = cubemap.shape[-1]
+    return _rings(_face_texels(cubemap), L).unflatten(-1, (6, L + 2, L + 2))
+
+
 def pad_cubemap(cubemap: torch.Tensor) -> torch.Tensor:
     """[..., 6, C, L+2, L+2]: ``cubemap`` [..., 6, C, L, L] with a one-texel border ring taken
     from the adjacent faces (pure torch, differentiable).
@@ -64,17 +88,15 @@ def pad_cubemap(cubemap: torch.Tensor) -> torch.Tensor:
     Edge border texels are the adjacent faces' edge texels; a corner border texel is the mean of
     the three texels that meet at that cube corner. Bilinear filtering of the padded faces is
     the seamless lookup; differences across the border ring are differences across face edges.
-    Two gathers and one scatter of precomputed indices (a few ops, whatever L; the TV loss pads
-    T_sky every training step).
+    Two gathers and one scatter of precomputed indices (a few ops, whatever L).
     """
     *lead, six, C, L, _ = cubemap.shape
     n = L + 2
-    source, corners, corner_sources = _border_source(L, cubemap.device)
-    texels = cubemap.reshape(-1, six, C, L * L).transpose(1, 2).reshape(-1, C, six * L * L)  # [B, C, 6 L^2]
-    ring = texels.index_select(-1, source)  # [B, C, 6 n^2]
+    _, corners, corner_sources = _border_source(L, cubemap.device)
+    texels = _face_texels(cubemap)
     three = texels.index_select(-1, corner_sources).unflatten(-1, (-1, 3))  # [B, C, 24, 3]
     mean = (three[..., 0] + three[..., 1] + three[..., 2]) / 3.0
-    out = ring.index_copy(-1, corners, mean)
+    out = _rings(texels, L).index_copy(-1, corners, mean)
     return out.unflatten(-1, (six, n, n)).transpose(1, 2).reshape(*lead, six, C, n, n)
 
 
