@@ -31,7 +31,6 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -79,11 +78,13 @@ FIT_OFFSET_RANGE = (-0.5, 0.5)
 
 
 def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
-              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(photo's sum [B, 3], predicted's sum [B, 3], pixel count n [B, 1]) over the pixels of
-    ``sky_mask`` [B, H, W], for :func:`sky_match`; in the autograd graph of ``predicted``."""
+              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sums [B, 2, 3]: the photo's, then predicted's, over the pixels of ``sky_mask`` [B, H, W];
+    their pixel count n [B, 1]) for :func:`sky_match`, in the autograd graph of ``predicted``:
+    both images' sums in one product and one sum."""
     w = sky_mask.to(photo.dtype)[..., None]
-    return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
+    both = torch.cat([photo, predicted.to(photo.dtype)], dim=-1)  # [B, H, W, 6]
+    return (both * w).sum(dim=(1, 2)).unflatten(-1, (2, 3)), w.sum(dim=(1, 2))
 
 
 def _trust(n: torch.Tensor) -> torch.Tensor:
@@ -94,12 +95,15 @@ def _trust(n: torch.Tensor) -> torch.Tensor:
 def sky_match(photo: torch.Tensor, predicted: torch.Tensor,
               sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(:func:`sky_gain` [B, 3], no gradient; :func:`sky_level_error` [B], differentiable in
-    ``predicted``) from one pass over the pixels (arguments as there)."""
-    photo_sum, predicted_sum, n = _sky_sums(photo, predicted, sky_mask)
-    ratio = photo_sum.detach() / predicted_sum.detach().clamp_min(1e-6)
-    gain = (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
-    log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
-    return gain, _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
+    ``predicted``) from one pass over the pixels (arguments as there). The photo's and
+    predicted's sums stay stacked [B, 2, 3] through the means and logs (one op each, not two)."""
+    sums, n = _sky_sums(photo, predicted, sky_mask)
+    trust = _trust(n)  # [B, 1]
+    photo_sum, predicted_sum = sums.detach().unbind(1)
+    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
+    gain = torch.addcmul(1.0 - trust, trust, ratio).clamp(*GAIN_RANGE)  # 1 + trust (ratio - 1)
+    photo_log, predicted_log = _floored_log(sums / n.clamp_min(1.0)[..., None]).unbind(1)  # [B, 3] each
+    return gain, trust[:, 0] * (photo_log - predicted_log).square().mean(dim=1)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -128,8 +132,11 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
 
 
 def _floored_log(x: torch.Tensor) -> torch.Tensor:
-    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR)."""
-    return torch.where(x >= LEVEL_FLOOR, x.clamp_min(LEVEL_FLOOR).log(), math.log(LEVEL_FLOOR) + (x - LEVEL_FLOOR) / LEVEL_FLOOR)
+    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR):
+    log max(x, LEVEL_FLOOR) - relu(LEVEL_FLOOR - x) / LEVEL_FLOOR, whose gradient is 1 / x from
+    the floor up (at the floor too: the clamp passes it there, the relu does not) and
+    1 / LEVEL_FLOOR below; 5 ops."""
+    return torch.add(x.clamp_min(LEVEL_FLOOR).log(), torch.relu(LEVEL_FLOOR - x), alpha=-1.0 / LEVEL_FLOOR)
 
 
 @torch.no_grad()
