@@ -117,6 +117,25 @@ def test_kernel_gradients_match_twin(device):
     assert rel.max() < 1e-4
 
 
+def test_kernel_reads_a_permuted_cubemap_with_its_strides(device):
+    """A cubemap viewed through a permute (the sky MLP's [6, L, L, 3] output as [6, 3, L, L]) is
+    read with its strides, no copy: the same values as its contiguous copy, exactly, and the same
+    gradients (to the order of the atomic adds)."""
+    g = torch.Generator().manual_seed(7)
+    texels = torch.rand(6, 5, 5, 3, generator=g).to(device)
+    d = torch.randn(300, 3, generator=g).to(device)
+    v = torch.randn(300, 3, generator=g).to(device)
+    permuted = texels.clone().requires_grad_()
+    contiguous = texels.permute(0, 3, 1, 2).contiguous().requires_grad_()
+    view = permuted.permute(0, 3, 1, 2)
+    assert not view.is_contiguous()
+    out_view, out_contiguous = cubemap_lookup(d, view), cubemap_lookup(d, contiguous)
+    assert torch.equal(out_view, out_contiguous)
+    (out_view * v).sum().backward()
+    (out_contiguous * v).sum().backward()
+    torch.testing.assert_close(permuted.grad.permute(0, 3, 1, 2), contiguous.grad, rtol=1e-6, atol=1e-6)
+
+
 def test_kernel_cubemap_gradient_matches_finite_differences(device):
     # The lookup is linear in the cubemap, so a unit step per texel gives the exact Jacobian.
     g = torch.Generator().manual_seed(6)

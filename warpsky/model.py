@@ -125,7 +125,7 @@ class Baked:
             image = compose_sky(rgb, alpha, self.background.expand_as(rgb))
         else:
             rays = pixel_ray_directions(viewmat, camera["K"], w, h, jitter=jitter, generator=generator)
-            behind = cubemap_lookup(rays.reshape(-1, 3).float(), self.sky.contiguous(), validate=False)
+            behind = cubemap_lookup(rays.reshape(-1, 3).float(), self.sky, validate=False)
             image = compose_sky(rgb, alpha, behind.reshape(rgb.shape))
         return {"image": image, "rgb": rgb, "alpha": alpha, "meta": meta}
 

@@ -297,8 +297,8 @@ class SkyAwareModel(nn.Module):
         if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
             raise ValueError(f"sky_rays must be [B, H, W, 3] of the photo, got {tuple(sky_rays.shape)}")
         raw = self.sky(l_s)
-        predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
-                                                validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
+        predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float(), validate=False).reshape(r.shape)
+                                 for b, r in enumerate(sky_rays)])
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
         return self._compose(l_s, l_b, raw, gain, level)
 
@@ -329,5 +329,5 @@ class SkyAwareModel(nn.Module):
         flat = directions.reshape(-1, 3).float()
         # the cubemap is the sky MLP's output or was checked by appearance_from; the rays are
         # the caller's: no per-step value check (a host sync) here
-        cube = appearance.sky_cubemap[index].float().contiguous()
+        cube = appearance.sky_cubemap[index].float()
         return cubemap_lookup(flat, cube, validate=False).reshape(directions.shape)

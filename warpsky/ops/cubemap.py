@@ -157,7 +157,7 @@ class _CubemapLookup(torch.autograd.Function):
     @staticmethod
     def forward(ctx, directions: torch.Tensor, cubemap: torch.Tensor) -> torch.Tensor:
         directions = directions.detach().contiguous()
-        cubemap = cubemap.detach().contiguous()
+        cubemap = cubemap.detach()  # read with its strides: no copy of a permuted view (the sky MLP's output)
         out = torch.empty(directions.shape[0], cubemap.shape[1], dtype=torch.float32, device=cubemap.device)
         if out.numel():
             wd, wc, wo = _warp_arrays(directions, cubemap, out)
@@ -171,7 +171,7 @@ class _CubemapLookup(torch.autograd.Function):
     def backward(ctx, grad_out: torch.Tensor):
         directions, cubemap, out = ctx.saved_tensors
         grad_dirs = torch.zeros_like(directions)
-        grad_cube = torch.zeros_like(cubemap)
+        grad_cube = torch.zeros_like(cubemap)  # in the cubemap's layout where it is dense, else contiguous
         if out.numel():
             grad_out = grad_out.contiguous()
             wd, wc, wo = _warp_arrays(directions, cubemap, out)
@@ -182,8 +182,10 @@ class _CubemapLookup(torch.autograd.Function):
 
 
 def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Tensor):
-    """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float, out 2-d float."""
-    return to_warp_array(directions, wp.vec3), to_warp_array(cubemap, wp.float32), to_warp_array(out, wp.float32)
+    """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float (with its strides, which the
+    kernel indexes through; contiguous where Warp cannot view them), out 2-d float."""
+    return (to_warp_array(directions, wp.vec3), to_warp_array(cubemap, wp.float32, strided=True),
+            to_warp_array(out, wp.float32))
 
 
 def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor, validate: bool = True) -> torch.Tensor:

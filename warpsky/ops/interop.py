@@ -158,10 +158,12 @@ def to_warp_struct(struct, **fields):
     return inst
 
 
-def to_warp_array(t: torch.Tensor, dtype=None) -> wp.array:
-    """A ``wp.array`` view of ``t`` (contiguous, detached), for Warp's utilities
-    (``wp.utils.array_scan``, ``radix_sort_pairs``) that take arrays, not descriptors."""
-    return wp.from_torch(t.detach().contiguous(), dtype=dtype)
+def to_warp_array(t: torch.Tensor, dtype=None, strided: bool = False) -> wp.array:
+    """A ``wp.array`` view of ``t`` (detached), for Warp's utilities (``wp.utils.array_scan``,
+    ``radix_sort_pairs``) and kernels launched with arrays, not descriptors. Contiguous (a copy
+    where ``t`` is not), unless ``strided``: then with ``t``'s strides where Warp can index them,
+    as :func:`to_warp` passes them."""
+    return wp.from_torch(t.detach() if strided and _warp_can_view(t, dtype) else t.detach().contiguous(), dtype=dtype)
 
 
 _streams: dict[tuple[int, int], wp.Stream] = {}
