@@ -237,6 +237,20 @@ def test_pixel_ray_jitter_stays_in_pixel():
     assert torch.equal(d, again)
 
 
+def test_pixel_ray_jitter_is_the_jittered_pinhole_ray():
+    """The jittered rays are R^T K^-1 [x + u, y + v, 1] of the generator's draws (u, v) [H, W, 2],
+    normalised (float64, to 1e-14; the step computes the offset's part as a product of its own)."""
+    K = torch.tensor([[40.0, 1.5, 13.0], [0.0, 35.0, 6.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    view = torch.eye(4, dtype=torch.float64)
+    view[:3, :3] = quat_to_rotation(torch.tensor([[0.8, 0.3, -1.1, 0.7]], dtype=torch.float64))[0]
+    d = pixel_ray_directions(view, K, 7, 5, jitter=True, generator=torch.Generator().manual_seed(4))
+    uv = torch.rand(5, 7, 2, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    ys, xs = torch.meshgrid(torch.arange(5.0, dtype=torch.float64), torch.arange(7.0, dtype=torch.float64), indexing="ij")
+    pixels = torch.stack([xs + uv[..., 0], ys + uv[..., 1], torch.ones_like(xs)], dim=-1)
+    expected = torch.nn.functional.normalize((view[:3, :3].T @ torch.linalg.inv(K) @ pixels.reshape(-1, 3).T).T, dim=-1)
+    torch.testing.assert_close(d.reshape(-1, 3), expected, rtol=0, atol=1e-14)
+
+
 def test_bad_loss_inputs_raise():
     img = torch.zeros(4, 4, 3)
     with pytest.raises(ValueError, match="mask"):

@@ -313,7 +313,7 @@ class SkyAwareModel(nn.Module):
         appearance MLP (appearance_model off) ``sh`` itself."""
         if self.appearance_mlp is None:
             return sh
-        code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
+        code = torch.cat([appearance.l_sf, appearance.l_b], dim=1)[index]  # one select (its backward: one op)
         baked = bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
         if appearance.colour_gain is None:
             return baked

@@ -73,17 +73,18 @@ def pixel_ray_directions(
         raise ValueError(f"K must be [3, 3], got {tuple(K.shape)}")
     if int(width) < 1 or int(height) < 1:
         raise ValueError(f"width and height must be >= 1, got {width} x {height}")
-    dev, dt = viewmat.device, viewmat.dtype
-    if jitter:  # (U, U, 0) added to the pixel corners (x, y, 1)
-        offset = torch.rand(height, width, 2, generator=generator, device=dev, dtype=dt)
-        pixels = _pixel_points(int(width), int(height), dev, dt, 0.0) + torch.nn.functional.pad(offset, (0, 1))
-    else:
-        pixels = _pixel_points(int(width), int(height), dev, dt, 0.5)
+    dev, dt, w, h = viewmat.device, viewmat.dtype, int(width), int(height)
     # row vectors: d_world = R^T K^-1 [u, v, 1] is [u, v, 1] @ (K^-T R), and K^-T R solves the
     # lower-triangular K^T X = R: one small solve, which (unlike torch.linalg.inv) never waits
     # for a CUDA device to check its result
     to_world = torch.linalg.solve_triangular(K.to(dt).T, viewmat[:3, :3], upper=False)
-    return torch.nn.functional.normalize(pixels @ to_world, dim=-1)
+    if jitter:  # [x + U, y + U, 1] @ to_world as [x, y, 1] @ to_world + [U, U] @ to_world[:2]: 2 ops, not 3
+        offset = torch.rand(h * w, 2, generator=generator, device=dev, dtype=dt)
+        corners = _pixel_points(w, h, dev, dt, 0.0).view(h * w, 3)
+        rays = torch.addmm(corners @ to_world, offset, to_world[:2]).view(h, w, 3)
+    else:
+        rays = _pixel_points(w, h, dev, dt, 0.5) @ to_world
+    return torch.nn.functional.normalize(rays, dim=-1)
 
 
 @functools.lru_cache(maxsize=32)
