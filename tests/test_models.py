@@ -61,6 +61,28 @@ def test_shapes():
     assert m.sky_colors(torch.randn(4, 5, 3), a).shape == (4, 5, 3)
 
 
+def test_bake_of_an_sh_pair_is_the_bake_of_its_concatenation():
+    """bake_colors of (DC, higher bands), as training passes the Gaussians' sh0 and shN, gives the
+    same SH and the same gradients as of their concatenation (float64, exactly: the same ops on
+    the same values), with and without the building colour match."""
+    m = small().double()
+    with torch.no_grad():
+        a = m(*[x.double() for x in inputs(b=2)])
+    _, sh, F = gaussians(m)
+    F = F.double()
+    matched = dataclasses.replace(a, colour_gain=torch.tensor([[1.2, 0.9, 1.0]] * 2, dtype=torch.float64),
+                                  colour_offset=torch.tensor([[0.05, -0.1, 0.0]] * 2, dtype=torch.float64))
+    for app in (a, matched):
+        pair = [sh[:, :1].double().clone().requires_grad_(), sh[:, 1:].double().clone().requires_grad_()]
+        whole = torch.cat([p.detach() for p in pair], dim=1).requires_grad_()
+        v = torch.randn(sh.shape, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+        from_pair, from_whole = m.bake_colors(tuple(pair), F, app, index=1), m.bake_colors(whole, F, app, index=1)
+        assert torch.equal(from_pair, from_whole)
+        (from_pair * v).sum().backward()
+        (from_whole * v).sum().backward()
+        assert torch.equal(torch.cat([p.grad for p in pair], dim=1), whole.grad)
+
+
 def test_positional_encoding_values():
     x = torch.tensor([[0.5, 0.0, -0.25]])
     s = math.sqrt(0.5)

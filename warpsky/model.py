@@ -65,7 +65,16 @@ def scene_extent(camera_centres: torch.Tensor) -> float:
 
 def sh_coefficients(params: dict[str, nn.Parameter], degree: int) -> torch.Tensor:
     """SH [N, (degree+1)^2, 3] of the active ``degree``: DC then the first bands of ``shN``."""
-    return torch.cat([params["sh0"], params["shN"][:, : (degree + 1) ** 2 - 1]], dim=1)
+    return torch.cat(sh_pair(params, degree), dim=1)
+
+
+def sh_pair(params: dict[str, nn.Parameter], degree: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(``sh0`` [N, 1, 3], the first (degree+1)^2 - 1 bands of ``shN``): the SH of the active
+    ``degree`` unconcatenated; ``shN`` itself at its full degree (no slice, whose backward is a
+    zero fill and a copy of all of ``shN``)."""
+    bands = (degree + 1) ** 2 - 1
+    shN = params["shN"]
+    return params["sh0"], shN if bands == shN.shape[1] else shN[:, :bands]
 
 
 def device_view(item: dict, device: torch.device, masks: bool) -> dict:
@@ -227,18 +236,24 @@ class SplatModel:
         """The rasteriser's inputs before any appearance: ``sh`` [N,K,3] of the active degree,
         ``means`` [N,3], ``quats`` [N,4], ``scales`` [N,3] linear (exp of the log-scales),
         ``opacities`` [N] in [0,1] (sigmoid of the logits); differentiable."""
+        g = self._activated()
+        return {**g, "sh": torch.cat(g["sh"], dim=1)}
+
+    def _activated(self) -> dict:
+        """:meth:`activated` with ``sh`` as its pair (:func:`sh_pair`), not yet concatenated."""
         p = self.params
-        sh = sh_coefficients(p, self.sh_degree)
         return {"means": p["means"], "quats": p["quats"], "scales": p["scales"].exp(),
-                "opacities": torch.sigmoid(p["opacities"]), "sh": sh}
+                "opacities": torch.sigmoid(p["opacities"]), "sh": sh_pair(p, self.sh_degree)}
 
     def _baked(self, appearance: Appearance | None) -> Baked:
         """Baked Gaussians of ``appearance`` (image 0 of it), still in the autograd graph."""
         if (appearance is None) != (self.networks is None):
             raise ValueError("appearance must be None exactly when the model has no networks (plain 3DGS)")
-        g = self.activated()
+        g = self._activated()
         sky = background = None
-        if appearance is not None:
+        if appearance is None:
+            g["sh"] = torch.cat(g["sh"], dim=1)
+        else:  # the pair baked and concatenated in one go
             g["sh"] = self.networks.bake_colors(g["sh"], self.params.get("features"), appearance)
             sky = appearance.sky_cubemap[0].float() if appearance.sky_cubemap is not None else None
             background = appearance.background[0].float() if appearance.background is not None else None

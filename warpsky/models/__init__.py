@@ -306,13 +306,16 @@ class SkyAwareModel(nn.Module):
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
         return init_gaussian_features(means, self.config.feature_freqs) if self.feature_dim else None
 
-    def bake_colors(self, sh: torch.Tensor, features: torch.Tensor | None, appearance: Appearance, index: int = 0) -> torch.Tensor:
+    def bake_colors(self, sh: torch.Tensor | tuple[torch.Tensor, torch.Tensor], features: torch.Tensor | None,
+                    appearance: Appearance, index: int = 0) -> torch.Tensor:
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
         colour residual baked into the DC term, then the building colour match's gain and offset
-        when the appearance has them: same shape, ready for the rasteriser. Without the
-        appearance MLP (appearance_model off) ``sh`` itself."""
+        when the appearance has them: same shape, ready for the rasteriser. The SH may come as
+        the pair (DC [N, 1, 3], higher bands [N, K-1, 3]) (:func:`~warpsky.models.appearance.
+        bake_residual`), baked into SH [N, K, 3]. Without the appearance MLP (appearance_model
+        off) ``sh`` itself (a pair concatenated)."""
         if self.appearance_mlp is None:
-            return sh
+            return torch.cat(sh, dim=1) if isinstance(sh, tuple) else sh
         code = torch.cat([appearance.l_sf, appearance.l_b], dim=1)[index]  # one select (its backward: one op)
         baked = bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
         if appearance.colour_gain is None:

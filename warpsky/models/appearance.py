@@ -28,18 +28,24 @@ def init_gaussian_features(means: torch.Tensor, n_freqs: int) -> torch.Tensor:
     return positional_encoding((means - (lo + hi) / 2) / half, n_freqs)
 
 
-def dc_colors(sh_or_colors: torch.Tensor) -> torch.Tensor:
-    """[N, 3] view-independent colour: SH_C0 * sh[:, 0] + 0.5 for SH [N, K, 3], else the colours."""
+def dc_colors(sh_or_colors: torch.Tensor | tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """[N, 3] view-independent colour: SH_C0 * sh[:, 0] + 0.5 for SH [N, K, 3] or an SH pair
+    (:func:`bake_residual`), else the colours."""
+    if isinstance(sh_or_colors, tuple):
+        sh_or_colors = sh_or_colors[0]
     return SH_C0 * sh_or_colors[:, 0] + 0.5 if sh_or_colors.ndim == 3 else sh_or_colors
 
 
-def bake_residual(sh_or_colors: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+def bake_residual(sh_or_colors: torch.Tensor | tuple[torch.Tensor, torch.Tensor], residual: torch.Tensor) -> torch.Tensor:
     """SH [N, K, 3] with residual [N, 3] / SH_C0 added to the DC coefficients (the rendered
-    colour moves by ``residual``), or colours [N, 3] + residual. Not in place."""
-    if sh_or_colors.ndim == 2:
+    colour moves by ``residual``), or colours [N, 3] + residual. Not in place. The SH may come as
+    a pair (DC [N, 1, 3], higher bands [N, K-1, 3]), as :func:`warpsky.rasterize` takes them:
+    then they are concatenated once, here, with no slices of a concatenation (whose backward
+    is a zero fill and a copy of all [N, K, 3] each)."""
+    if isinstance(sh_or_colors, torch.Tensor) and sh_or_colors.ndim == 2:
         return sh_or_colors + residual
-    dc = sh_or_colors[:, :1] + (residual / SH_C0).unsqueeze(1)
-    return torch.cat([dc, sh_or_colors[:, 1:]], dim=1)
+    dc, rest = sh_or_colors if isinstance(sh_or_colors, tuple) else (sh_or_colors[:, :1], sh_or_colors[:, 1:])
+    return torch.cat([dc + (residual / SH_C0).unsqueeze(1), rest], dim=1)
 
 
 def affine_colors(sh_or_colors: torch.Tensor, gain: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
