@@ -107,6 +107,8 @@ class PhotoStore:
             raise ValueError(f"device_views must be >= 2 (the step's view and the next one), got {device_views}")
         self.scene, self.device, self.masks = scene, torch.device(device), masks
         self.cuda = self.device.type == "cuda"
+        #: the label codes of the masks sky, static, transient [3, 1, 1], on the device once
+        self._mask_codes = torch.tensor([SKY, STATIC, TRANSIENT], dtype=torch.uint8, device=self.device).view(3, 1, 1)
         self.slot_bytes = max((v.width * v.height * (4 if masks else 3) for v in scene.views), default=1)
         views, least = max(len(scene.views), 1), PREFETCH + workers + 2
         fits = views * self.slot_bytes <= host_cache_mb * 2**20
@@ -184,9 +186,9 @@ class PhotoStore:
         out = {"name": v.name, "width": w, "height": h, "image": to_unit_float(data[: h * w * 3].view(h, w, 3)),
                "viewmat": v.viewmat.to(self.device, non_blocking=True), "K": v.K.to(self.device, non_blocking=True)}
         if self.masks:
-            labels = data[h * w * 3:].view(h, w)
-            out.update({name: (labels == code).to(torch.float32)
-                        for name, code in (("sky", SKY), ("static", STATIC), ("transient", TRANSIENT))})
+            # the three masks as views of one [3, H, W] comparison: 2 ops, not 6
+            masks = (data[h * w * 3:].view(1, h, w) == self._mask_codes).to(torch.float32)
+            out.update(zip(("sky", "static", "transient"), masks.unbind(0)))
         return out
 
     def _keep_on_device(self, i: int, view: dict) -> None:
