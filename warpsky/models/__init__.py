@@ -31,7 +31,6 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -79,11 +78,13 @@ FIT_OFFSET_RANGE = (-0.5, 0.5)
 
 
 def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
-              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(photo's sum [B, 3], predicted's sum [B, 3], pixel count n [B, 1]) over the pixels of
-    ``sky_mask`` [B, H, W], for :func:`sky_match`; in the autograd graph of ``predicted``."""
+              sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sums [B, 2, 3]: the photo's, then predicted's, over the pixels of ``sky_mask`` [B, H, W];
+    their pixel count n [B, 1]) for :func:`sky_match`, in the autograd graph of ``predicted``:
+    both images' sums in one product and one sum."""
     w = sky_mask.to(photo.dtype)[..., None]
-    return (photo * w).sum(dim=(1, 2)), (predicted.to(photo.dtype) * w).sum(dim=(1, 2)), w.sum(dim=(1, 2))
+    both = torch.cat([photo, predicted.to(photo.dtype)], dim=-1)  # [B, H, W, 6]
+    return (both * w).sum(dim=(1, 2)).unflatten(-1, (2, 3)), w.sum(dim=(1, 2))
 
 
 def _trust(n: torch.Tensor) -> torch.Tensor:
@@ -94,12 +95,15 @@ def _trust(n: torch.Tensor) -> torch.Tensor:
 def sky_match(photo: torch.Tensor, predicted: torch.Tensor,
               sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(:func:`sky_gain` [B, 3], no gradient; :func:`sky_level_error` [B], differentiable in
-    ``predicted``) from one pass over the pixels (arguments as there)."""
-    photo_sum, predicted_sum, n = _sky_sums(photo, predicted, sky_mask)
-    ratio = photo_sum.detach() / predicted_sum.detach().clamp_min(1e-6)
-    gain = (1.0 + _trust(n) * (ratio - 1.0)).clamp(*GAIN_RANGE)
-    log_ratio = _floored_log(photo_sum / n.clamp_min(1.0)) - _floored_log(predicted_sum / n.clamp_min(1.0))  # [B, 3]
-    return gain, _trust(n)[:, 0] * log_ratio.square().mean(dim=1)
+    ``predicted``) from one pass over the pixels (arguments as there). The photo's and
+    predicted's sums stay stacked [B, 2, 3] through the means and logs (one op each, not two)."""
+    sums, n = _sky_sums(photo, predicted, sky_mask)
+    trust = _trust(n)  # [B, 1]
+    photo_sum, predicted_sum = sums.detach().unbind(1)
+    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
+    gain = torch.addcmul(1.0 - trust, trust, ratio).clamp(*GAIN_RANGE)  # 1 + trust (ratio - 1)
+    photo_log, predicted_log = _floored_log(sums / n.clamp_min(1.0)[..., None]).unbind(1)  # [B, 3] each
+    return gain, trust[:, 0] * (photo_log - predicted_log).square().mean(dim=1)
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -128,8 +132,11 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
 
 
 def _floored_log(x: torch.Tensor) -> torch.Tensor:
-    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR)."""
-    return torch.where(x >= LEVEL_FLOOR, x.clamp_min(LEVEL_FLOOR).log(), math.log(LEVEL_FLOOR) + (x - LEVEL_FLOOR) / LEVEL_FLOOR)
+    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR):
+    log max(x, LEVEL_FLOOR) - relu(LEVEL_FLOOR - x) / LEVEL_FLOOR, whose gradient is 1 / x from
+    the floor up (at the floor too: the clamp passes it there, the relu does not) and
+    1 / LEVEL_FLOOR below; 5 ops."""
+    return torch.add(x.clamp_min(LEVEL_FLOOR).log(), torch.relu(LEVEL_FLOOR - x), alpha=-1.0 / LEVEL_FLOOR)
 
 
 @torch.no_grad()
@@ -290,8 +297,8 @@ class SkyAwareModel(nn.Module):
         if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
             raise ValueError(f"sky_rays must be [B, H, W, 3] of the photo, got {tuple(sky_rays.shape)}")
         raw = self.sky(l_s)
-        predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float().contiguous(),
-                                                validate=False).reshape(r.shape) for b, r in enumerate(sky_rays)])
+        predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float(), validate=False).reshape(r.shape)
+                                 for b, r in enumerate(sky_rays)])
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
         return self._compose(l_s, l_b, raw, gain, level)
 
@@ -299,14 +306,17 @@ class SkyAwareModel(nn.Module):
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""
         return init_gaussian_features(means, self.config.feature_freqs) if self.feature_dim else None
 
-    def bake_colors(self, sh: torch.Tensor, features: torch.Tensor | None, appearance: Appearance, index: int = 0) -> torch.Tensor:
+    def bake_colors(self, sh: torch.Tensor | tuple[torch.Tensor, torch.Tensor], features: torch.Tensor | None,
+                    appearance: Appearance, index: int = 0) -> torch.Tensor:
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
         colour residual baked into the DC term, then the building colour match's gain and offset
-        when the appearance has them: same shape, ready for the rasteriser. Without the
-        appearance MLP (appearance_model off) ``sh`` itself."""
+        when the appearance has them: same shape, ready for the rasteriser. The SH may come as
+        the pair (DC [N, 1, 3], higher bands [N, K-1, 3]) (:func:`~warpsky.models.appearance.
+        bake_residual`), baked into SH [N, K, 3]. Without the appearance MLP (appearance_model
+        off) ``sh`` itself (a pair concatenated)."""
         if self.appearance_mlp is None:
-            return sh
-        code = torch.cat([appearance.l_sf[index], appearance.l_b[index]])
+            return torch.cat(sh, dim=1) if isinstance(sh, tuple) else sh
+        code = torch.cat([appearance.l_sf, appearance.l_b], dim=1)[index]  # one select (its backward: one op)
         baked = bake_residual(sh, self.appearance_mlp(dc_colors(sh), features, code))
         if appearance.colour_gain is None:
             return baked
@@ -322,5 +332,5 @@ class SkyAwareModel(nn.Module):
         flat = directions.reshape(-1, 3).float()
         # the cubemap is the sky MLP's output or was checked by appearance_from; the rays are
         # the caller's: no per-step value check (a host sync) here
-        cube = appearance.sky_cubemap[index].float().contiguous()
+        cube = appearance.sky_cubemap[index].float()
         return cubemap_lookup(flat, cube, validate=False).reshape(directions.shape)
