@@ -1,5 +1,7 @@
 """End-to-end CPU training on the generated scene, the baseline switch and bad input."""
 
+import json
+import math
 import shutil
 
 import pytest
@@ -175,3 +177,25 @@ def test_bad_input_names_the_culprit(synth_scene, tmp_path):
     with pytest.raises(ValueError, match="unknown TrainConfig keys"):
         RunConfig.from_dict({"train": {"iters": 3}})
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_driver_measures_psnr_on_logged_steps_only(synth_scene, tmp_path, monkeypatch):
+    """The driver asks the step for its PSNR (about 12 ops a photo) on the steps it logs only;
+    metrics.jsonl holds the same values as a trainer that measures it on every step, and the
+    parameters after the run are the same bit for bit (the CPU's steps are deterministic)."""
+    cfg = preset("fast").replace(iterations=7, max_side=32, log_every=3, eval_every=0, preview_every=0,
+                                 checkpoint_every=0)
+    asked, step = [], Trainer.train_step
+    monkeypatch.setattr(Trainer, "train_step", lambda self, psnr=True: asked.append(psnr) or step(self, psnr))
+    trainer, _ = train(synth_scene, tmp_path / "run", cfg, progress=False)
+    monkeypatch.undo()
+    assert asked == [False, False, True, False, False, True, True]
+    reference = Trainer(open_scene(synth_scene, trainer.cfg), trainer.cfg)
+    expected = [reference.train_step() for _ in range(cfg.train.iterations)]
+    rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [3, 6, 7]
+    for r in rows:
+        e = expected[r["step"] - 1]
+        assert math.isfinite(r["psnr"]) and (r["psnr"], r["total"], r["l1"]) == (e["psnr"], e["total"], e["l1"])
+    for k, p in trainer.model.params.items():
+        assert torch.equal(p, reference.model.params[k]), k

@@ -30,9 +30,15 @@ about 1e-3).
 ``--count-ops N`` times nothing: for each warpsky run it counts the torch ops (and Warp launches)
 of N steps by phase (forward, backward, after) and by the warpsky function that issued them
 (``tools/op_count.py``), on a trainer of the ``default`` preset with its own 30,000-step schedule
-after two uncounted steps (so no counted step refines), and prints the tables. No GPU needed:
+after two uncounted steps (so no counted step refines), and prints the tables. The counted steps
+are ones the driver does not log (9 of 10 at ``log_every`` 10), so no PSNR is measured in them.
+``--count-at S`` counts steps S, S+1, ... instead: the trainer's step counter is set to S after
+the two uncounted steps (the SH degree, the learning rates and the densification follow it; the
+Gaussians stay those of step 2), e.g. 15,002 for steps after the schedule's ``refine_stop``
+(15,000). No GPU needed:
 
     python tools/bench_train.py SCENE --device cpu --max-side 64 --count-ops 4 --runs baseline method
+    python tools/bench_train.py SCENE --device cpu --max-side 64 --count-ops 4 --count-at 15002 --runs baseline method
 
 On the CPU kornia's SSIM (``warpsky.losses._dssim``, about 180 ops) stands in for CUDA's two
 fused launches.
@@ -356,12 +362,14 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
 
 
 def count_warpsky(scene_dir: Path, kind: str, args, device: torch.device, warm: int = 2) -> str:
-    """The op table of ``args.count_ops`` steps of a warpsky run (module doc: ``--count-ops``)
-    after ``warm`` uncounted ones."""
+    """The op table of ``args.count_ops`` unlogged steps of a warpsky run (module doc:
+    ``--count-ops``, ``--count-at``) after ``warm`` uncounted ones."""
     trainer = warpsky_trainer(scene_dir, kind, args, device)
     for _ in range(warm):
         trainer.train_step()
-    return count_ops(trainer.train_step, args.count_ops)
+    if args.count_at is not None:
+        trainer.step = args.count_at
+    return count_ops(lambda: trainer.train_step(psnr=False), args.count_ops)
 
 
 # ------------------------------------------------------------------------------------------ report
@@ -396,6 +404,7 @@ def main() -> None:
                     help="after the profiled steps, N steps under cProfile and N under torch.profiler (printed)")
     ap.add_argument("--count-ops", type=int, default=0, metavar="N",
                     help="time nothing: count the torch ops and Warp launches of N steps per warpsky function")
+    ap.add_argument("--count-at", type=int, metavar="S", help="--count-ops: count steps S, S+1, ... (default 2)")
     ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
     ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     ap.add_argument("--seed", type=int, default=0)

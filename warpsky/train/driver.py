@@ -179,7 +179,10 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
         if board is not None:
             board.row(row)
 
-    due = lambda every: every and (trainer.step % every == 0 or trainer.step == t.iterations)  # noqa: E731
+    def due(every: int, step: int) -> bool:
+        """Whether what runs every ``every`` steps (0: never) runs after step ``step`` (and after the last)."""
+        return bool(every) and (step % every == 0 or step == t.iterations)
+
     cuda = trainer.device.type == "cuda"
 
     def add_step_time(t0: float, wait: bool) -> None:
@@ -195,26 +198,28 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
 
     bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not (progress and main))
     stopped = False
+    shown_psnr = float("nan")  # the bar shows the PSNR of the last logged step: only those measure it
     with _StopFlag(stop_signals(world)) as stop:
         while trainer.step < t.iterations and not stopped:
             t0 = time.perf_counter()
-            row = trainer.train_step()
-            add_step_time(t0, wait=any(due(every) for every in (t.log_every, t.eval_every, t.preview_every,
-                                                                t.checkpoint_every)))
+            row = trainer.train_step(psnr=due(t.log_every, trainer.step + 1))
+            add_step_time(t0, wait=any(due(every, trainer.step) for every in (t.log_every, t.eval_every,
+                                                                              t.preview_every, t.checkpoint_every)))
+            shown_psnr = row.get("psnr", shown_psnr)
             bar.update(1)
-            bar.set_postfix(loss=f"{row['total']:.4f}", psnr=f"{row['psnr']:.2f}", gaussians=row["gaussians"])
+            bar.set_postfix(loss=f"{row['total']:.4f}", psnr=f"{shown_psnr:.2f}", gaussians=row["gaussians"])
             stopped = world.any(stop.requested, trainer.device)  # every process stops after the same step
             if not main:
                 continue
-            if due(t.log_every):
+            if due(t.log_every, trainer.step):
                 log({"step": trainer.step, **row, "train_seconds": trainer.train_seconds})
-            if due(t.eval_every) and test_ids:
+            if due(t.eval_every, trainer.step) and test_ids:
                 log({"step": trainer.step, **held_out_and_fitted(trainer, test_ids, gap_ids)})
-            if due(t.preview_every):
+            if due(t.preview_every, trainer.step):
                 paths = write_previews(trainer, run.previews)
                 if board is not None:
                     board.previews(trainer.step, paths)
-            if due(t.checkpoint_every):
+            if due(t.checkpoint_every, trainer.step):
                 save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
         add_step_time(time.perf_counter(), wait=True)  # the last step's device work
         if main:

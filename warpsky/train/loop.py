@@ -206,13 +206,22 @@ class Trainer:
         ahead = self.draws.peek(PREFETCH * b)
         return rest + [i for k in range(0, len(ahead), b) for i in ahead[k: k + b][self.share]]
 
-    def train_step(self) -> dict[str, float]:
+    def _supervised_psnr(self, image: torch.Tensor, v: dict) -> torch.Tensor:
+        """PSNR [dB] (0-d, on the device) of the rendered ``image`` [H,W,3] against the photo of
+        view ``v`` on the pixels the loss supervises: the non-transient ones when the loss uses
+        the pseudo masks, else all."""
+        keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
+        return psnr_tensor(image, v["image"], keep)
+
+    def train_step(self, psnr: bool = True) -> dict[str, float]:
         """One optimisation step on ``batch_size`` training photos (this process renders its
-        share). Returns the loss terms and ``psnr`` [dB] on the supervised pixels (means over the
-        batch), ``gaussians``, the strategy's counts and ``skipped`` (1 when the guard found a
-        non-finite loss or gradient and no parameter moved). After repeated failures the guard
-        restores the last good in-memory snapshot (row ``rolled_back``: 1; ``self.step`` goes
-        back with it); see warpsky.train.guard."""
+        share). Returns the loss terms and, with ``psnr``, ``psnr`` [dB] on the supervised pixels
+        (means over the batch), ``gaussians``, the strategy's counts and ``skipped`` (1 when the
+        guard found a non-finite loss or gradient and no parameter moved). The PSNR feeds only
+        the logs, so its ops (about 12 a photo) run only when asked for: the driver asks on the
+        steps it logs; every process of a distributed run must ask alike. After repeated failures
+        the guard restores the last good in-memory snapshot (row ``rolled_back``: 1, ``psnr``
+        NaN; ``self.step`` goes back with it); see warpsky.train.guard."""
         model, t = self.model, self.cfg.train
         batch = self.draws.take(t.batch_size)
         slots = list(range(t.batch_size))[self.share]
@@ -235,10 +244,11 @@ class Trainer:
             self.strategy.step_pre_backward(model.params, self.optimizers, self.strategy_state, self.step, info)
             (terms["total"] / t.batch_size).backward()
             infos.append(info)
-            keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
-            part = torch.stack([*(x.detach() for x in terms.values()), psnr_tensor(out["image"], v["image"], keep)])
-            part = part.double() / t.batch_size
-            sums, names = (part if sums is None else sums + part), [*terms, "psnr"]
+            measured = [x.detach() for x in terms.values()]
+            if psnr:
+                measured.append(self._supervised_psnr(out["image"], v))
+            part = torch.stack(measured).double() / t.batch_size
+            sums, names = (part if sums is None else sums + part), [*terms, "psnr"] if psnr else [*terms]
         # the batch means on every process; then the same gradients everywhere
         self.world.all_reduce_sum(sums)
         named = list(model.named_parameters())
