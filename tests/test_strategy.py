@@ -235,3 +235,37 @@ def test_a_batch_counts_each_camera_as_one_step():
     strategy.step_post_backward(params, opts, twice, 1, infos, all_reduce=lambda t: t.mul_(2))
     torch.testing.assert_close(twice["grad2d"], 2 * expected)
     assert torch.equal(twice["count"], 2 * seen)
+
+
+class RetainingAlways(DefaultStrategy):
+    """DefaultStrategy as it was before it stopped keeping the screen-space gradient after
+    refine_stop: kept on every step."""
+
+    def step_pre_backward(self, params, optimizers, state, step, info):
+        info["means2d"].retain_grad()
+
+
+def test_steps_after_refine_stop_keep_no_statistics_and_train_alike():
+    """After refine_stop no step keeps the screen-space gradient (a copy of it in each backward)
+    and the statistics stay as they were; Gaussians trained through refine_stop (with refines
+    before it) equal bit for bit those of a strategy that keeps the gradient on every step."""
+    options = dict(scene_scale=1.5, grow_grad2d=0.002, grow_scale3d=0.05, refine_start=4, refine_every=5,
+                   refine_stop=20, reset_every=10_000)
+    trained = []
+    for strategy in (DefaultStrategy(**options), RetainingAlways(**options)):
+        params, opts = make_params(8, seed=3, scale_range=(0.1, 0.3))
+        state, target, generator = strategy.initialize_state(params), target_image(), torch.Generator().manual_seed(0)
+        for step in range(30):
+            info, _ = forward_backward(strategy, params, opts, state, step, target)
+            kept = info["means2d"].grad is not None
+            assert kept == (strategy.collects(step) or isinstance(strategy, RetainingAlways)), step
+            before = state["grad2d"].clone(), state["count"].clone()
+            strategy.step_post_backward(params, opts, state, step, info, generator=generator)
+            if step >= options["refine_stop"]:
+                assert torch.equal(state["grad2d"], before[0]) and torch.equal(state["count"], before[1])
+        assert float(state["count"].sum()) > 0.0 and state["step"] == 29
+        trained.append(params)
+    ours, theirs = trained
+    assert ours["means"].shape[0] > 8, "the refines before refine_stop grew the set"
+    for k in ours:
+        assert torch.equal(ours[k], theirs[k]), k

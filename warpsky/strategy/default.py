@@ -61,10 +61,17 @@ class DefaultStrategy(DensityControl):
         n, device = num_gaussians(params), params["means"].device
         return {"grad2d": torch.zeros(n, device=device), "count": torch.zeros(n, device=device), "step": -1}
 
+    def collects(self, step: int) -> bool:
+        """Whether step ``step`` gathers the screen-space gradient statistics: only steps before
+        ``refine_stop``, as no refine reads them after it."""
+        return step < self.refine_stop
+
     def step_pre_backward(self, params: Params, optimizers: Optimizers, state: dict, step: int,
                           info: dict) -> None:
-        """Keep the screen-space gradient of ``info["means2d"]`` [N,2] after backward."""
-        info["means2d"].retain_grad()
+        """Keep the screen-space gradient of ``info["means2d"]`` [N,2] after backward, on the
+        steps that collect it (:meth:`collects`; a copy of it in each backward otherwise)."""
+        if self.collects(step):
+            info["means2d"].retain_grad()
 
     def step_post_backward(self, params: Params, optimizers: Optimizers, state: dict, step: int,
                            info: dict | list[dict], generator: torch.Generator | None = None,
@@ -85,7 +92,7 @@ class DefaultStrategy(DensityControl):
         """
         state["step"] = step
         counts = {"duplicated": 0, "split": 0, "pruned": 0}
-        if step >= self.refine_stop:
+        if not self.collects(step):
             return counts
         self._accumulate(state, [info] if isinstance(info, dict) else info, all_reduce)
         if step > self.refine_start and step % self.refine_every == 0:
@@ -96,23 +103,33 @@ class DefaultStrategy(DensityControl):
 
     def _accumulate(self, state: dict, infos: list[dict],
                     all_reduce: Callable[[torch.Tensor], None] | None) -> None:
-        step = torch.zeros_like(torch.stack([state["grad2d"], state["count"]]))  # this step's [2,N]
+        """Add this step's statistics to ``state``: per Gaussian [N], the sums over the step's
+        cameras of :meth:`_camera_statistics` (summed over the processes by ``all_reduce``)."""
+        grad2d = count = None
         for info in infos:
-            if self.absgrad and "means2d_absgrad" not in info:
-                raise KeyError("absgrad mode needs rasterize(..., absgrad=True) and its meta dict itself as info "
-                               "(backward writes means2d_absgrad into it)")
-            grad = info["means2d_absgrad"] if self.absgrad else info["means2d"].grad
-            if grad is None:
-                raise RuntimeError("no screen-space gradient: call step_pre_backward before backward()")
-            cameras = info.get("n_cameras", 1)
-            scale = grad.new_tensor([info["width"] / 2.0 * cameras, info["height"] / 2.0 * cameras])
-            visible = info["radii"] > 0
-            step[0] += torch.where(visible, (grad.detach() * scale).norm(dim=-1), 0.0)
-            step[1] += visible.to(step.dtype)
+            norm, seen = self._camera_statistics(info)
+            grad2d, count = (norm, seen) if grad2d is None else (grad2d + norm, count + seen)
         if all_reduce is not None:
-            all_reduce(step)
-        state["grad2d"] += step[0]
-        state["count"] += step[1]
+            both = torch.stack([grad2d, count])
+            all_reduce(both)
+            grad2d, count = both
+        state["grad2d"] += grad2d
+        state["count"] += count
+
+    def _camera_statistics(self, info: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """One camera's (gradient norm, visible) [N] float32: the norm of the screen-space
+        gradient in NDC units, times ``n_cameras`` (see :meth:`step_post_backward`), where the
+        Gaussian is visible (radius > 0), else 0; and 1 where visible, else 0."""
+        if self.absgrad and "means2d_absgrad" not in info:
+            raise KeyError("absgrad mode needs rasterize(..., absgrad=True) and its meta dict itself as info "
+                           "(backward writes means2d_absgrad into it)")
+        grad = info["means2d_absgrad"] if self.absgrad else info["means2d"].grad
+        if grad is None:
+            raise RuntimeError("no screen-space gradient: call step_pre_backward before backward()")
+        cameras = info.get("n_cameras", 1)
+        scale = grad.new_tensor([info["width"] / 2.0 * cameras, info["height"] / 2.0 * cameras])
+        visible = info["radii"] > 0
+        return torch.where(visible, (grad.detach() * scale).norm(dim=-1), 0.0), visible.to(grad.dtype)
 
     def _refine(self, params: Params, optimizers: Optimizers, state: dict, step: int,
                 generator: torch.Generator | None) -> dict[str, int]:

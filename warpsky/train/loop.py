@@ -232,7 +232,7 @@ class Trainer:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
             app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot))
             out = model.render(v, app, jitter=model.has_sky, generator=self._jitter_generator(slot),
-                               absgrad=self.strategy.absgrad)
+                               absgrad=self.strategy.absgrad and self.strategy.collects(self.step))
             terms = sky_aware_loss(
                 out["image"], v["image"], out["alpha"], v.get("transient"), v.get("sky"),
                 app.l_s if app is not None else None, app.l_b if app is not None else None,
