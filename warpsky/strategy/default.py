@@ -24,6 +24,7 @@ split children, dropped on removal) so that ``prune_hook`` can read them.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -126,8 +127,7 @@ class DefaultStrategy(DensityControl):
         grad = info["means2d_absgrad"] if self.absgrad else info["means2d"].grad
         if grad is None:
             raise RuntimeError("no screen-space gradient: call step_pre_backward before backward()")
-        cameras = info.get("n_cameras", 1)
-        scale = grad.new_tensor([info["width"] / 2.0 * cameras, info["height"] / 2.0 * cameras])
+        scale = _ndc_scale(info["width"], info["height"], info.get("n_cameras", 1), grad.device, grad.dtype)
         visible = info["radii"] > 0
         return torch.where(visible, (grad.detach() * scale).norm(dim=-1), 0.0), visible.to(grad.dtype)
 
@@ -165,3 +165,11 @@ class DefaultStrategy(DensityControl):
         keep = torch.zeros_like(grow)
         keep[ranked[:budget]] = True
         return clone & keep, spread & keep
+
+
+@functools.lru_cache(maxsize=32)
+def _ndc_scale(width: int, height: int, cameras: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """[2] = (width / 2, height / 2) x cameras: pixel gradients to NDC units, undoing a batch
+    mean over ``cameras``. Made once per image size: no host-to-device copy a camera a step
+    (on CUDA a blocking copy, which waits for the work queued before it)."""
+    return torch.tensor([width / 2.0 * cameras, height / 2.0 * cameras], device=device, dtype=dtype)
