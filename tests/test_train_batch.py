@@ -66,3 +66,29 @@ def test_derived_seeds_differ_in_every_part_within_32_bits():
     assert derived_seed(7, 1, 0) == derived_seed(7, 1, 0)
     draws = {tuple(torch.rand(4, generator=torch.Generator().manual_seed(derived_seed(s, 0, 0))).tolist()) for s in (7, 8)}
     assert len(draws) == 2
+
+
+def test_backward_from_the_loss_seed_is_that_of_the_batch_mean(synth_scene, monkeypatch):
+    """Each photo's backward starts from ``Trainer.loss_seed`` (1 / B) instead of running the
+    backward of its loss / B: two steps of a batch of 3 give the same parameters, networks
+    included, bit for bit (the CPU's steps are deterministic)."""
+    cfg = preset("fast").replace(iterations=4, max_side=32, batch_size=3)
+    scene = open_scene(synth_scene, cfg)
+    seeded, divided = Trainer(scene, cfg), Trainer(scene, cfg)
+    assert seeded.loss_seed.shape == () and float(seeded.loss_seed) == pytest.approx(1 / 3, rel=1e-7)
+    for _ in range(2):
+        seeded.train_step()
+    backward = torch.Tensor.backward
+
+    def of_the_mean(self, gradient=None, *args, **kwargs):  # what the step did before the seed
+        assert gradient is divided.loss_seed
+        backward(self / cfg.train.batch_size, *args, **kwargs)
+
+    monkeypatch.setattr(torch.Tensor, "backward", of_the_mean)
+    for _ in range(2):
+        divided.train_step()
+    monkeypatch.undo()
+    expected = dict(divided.model.named_parameters())
+    assert {"means", "sh0"} < expected.keys() and len(expected) > 10  # the Gaussians and the networks
+    for name, p in seeded.model.named_parameters():
+        assert torch.equal(p, expected[name]), name

@@ -101,6 +101,9 @@ class Trainer:
         self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
         self.photos = PhotoStore(scene, self.device, masks=self.needs_masks)
         self.guard = StepGuard()
+        #: d (batch mean) / d (one photo's total loss), 0-d: backward starts from it, so no
+        #: division by the batch size and its backward run a photo (the same value as 1 / B's)
+        self.loss_seed = torch.ones((), device=self.device) / t.batch_size
         self._last_good: dict | None = None  # in-memory snapshot the guard rolls back to
 
     # ------------------------------------------------------------------ pieces
@@ -242,7 +245,7 @@ class Trainer:
             info = out["meta"]
             info.update(width=v["width"], height=v["height"], n_cameras=t.batch_size)
             self.strategy.step_pre_backward(model.params, self.optimizers, self.strategy_state, self.step, info)
-            (terms["total"] / t.batch_size).backward()
+            terms["total"].backward(self.loss_seed)
             infos.append(info)
             measured = [x.detach() for x in terms.values()]
             if psnr:
