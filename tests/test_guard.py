@@ -74,8 +74,9 @@ def test_probe_flags_exactly_the_non_finite_gradients():
     params["nan"].grad = torch.tensor([0.0, float("nan"), 0.0, 0.0])
     params["inf"].grad = torch.tensor([0.0, 0.0, -float("inf"), 0.0])
     names, values = StepGuard.probe(torch.tensor(2.5), params.items())
-    assert names == ["loss", "big", "nan", "inf"] and values.dtype == torch.float64
-    v = values.tolist()
+    assert names == ["loss", "big", "nan", "inf"]
+    assert [(x.dtype, x.shape) for x in values] == [(torch.float64, (1,)), (torch.float64, (3,))]
+    v = torch.cat(values).tolist()
     assert v[0] == 2.5 and v[1] == pytest.approx(6e38, rel=1e-6)
     assert v[2] != v[2] and v[3] == float("inf")
     guard = StepGuard()

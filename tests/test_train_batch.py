@@ -92,3 +92,20 @@ def test_backward_from_the_loss_seed_is_that_of_the_batch_mean(synth_scene, monk
     assert {"means", "sh0"} < expected.keys() and len(expected) > 10  # the Gaussians and the networks
     for name, p in seeded.model.named_parameters():
         assert torch.equal(p, expected[name]), name
+
+
+def test_a_batch_row_holds_the_means_of_its_photos(synth_scene, monkeypatch):
+    """The step's row: each loss term and the PSNR is the mean over the batch's photos (summed
+    on the device, divided by B on the host once read back)."""
+    import warpsky.train.loop as loop
+
+    cfg = preset("fast").replace(iterations=4, max_side=32, batch_size=3)
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    terms, psnrs, loss, psnr = [], [], loop.sky_aware_loss, Trainer._supervised_psnr
+    monkeypatch.setattr(loop, "sky_aware_loss", lambda *a, **k: terms.append(loss(*a, **k)) or terms[-1])
+    monkeypatch.setattr(Trainer, "_supervised_psnr", lambda self, *a: psnrs.append(psnr(self, *a)) or psnrs[-1])
+    row = trainer.train_step()
+    assert len(terms) == len(psnrs) == 3
+    for name in ("total", "l1", "dssim"):
+        assert row[name] == pytest.approx(sum(float(t[name].detach()) for t in terms) / 3, rel=1e-12), name
+    assert row["psnr"] == pytest.approx(sum(map(float, psnrs)) / 3, rel=1e-12)

@@ -52,15 +52,18 @@ class StepGuard:
     good_steps: int = 0
 
     @staticmethod
-    def probe(loss: torch.Tensor, named_params: Iterable[tuple[str, torch.Tensor]]) -> tuple[list[str], torch.Tensor]:
-        """(names, values [1 + G] float64 on the device): "loss" and the loss, then the name and
-        the float64 L2 norm of every gradient present (G of them); no host sync (one fused
-        norm launch for all gradients)."""
+    def probe(loss: torch.Tensor,
+              named_params: Iterable[tuple[str, torch.Tensor]]) -> tuple[list[str], list[torch.Tensor]]:
+        """(names, values): "loss" and the loss, then the name and the float64 L2 norm of every
+        gradient present (G of them); the values as float64 tensors on the device, the loss
+        [1] (a view of a float64 loss) and the norms [G] (when G > 0), for the caller to read
+        back with its own values in one ``torch.cat``. No host sync: one fused norm launch for
+        all gradients and their stack."""
         named = [(name, p.grad) for name, p in named_params if p.grad is not None]
         values = [loss.detach().reshape(1).double()]
         if named:
             values.append(torch.stack(torch._foreach_norm([g for _, g in named], 2, dtype=torch.float64)))
-        return ["loss", *(name for name, _ in named)], torch.cat(values)
+        return ["loss", *(name for name, _ in named)], values
 
     def judge(self, step: int, names: list[str], values: list[float],
               named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
@@ -90,7 +93,7 @@ class StepGuard:
         """:meth:`probe` and :meth:`judge` with their own host sync."""
         named = list(named_params)
         names, values = self.probe(loss, named)
-        return self.judge(step, names, values.tolist(), named)
+        return self.judge(step, names, torch.cat(values).tolist(), named)
 
     def state_dict(self) -> dict:
         return {"events": list(self.events), "bad_in_row": self.bad_in_row, "rollbacks": self.rollbacks,

@@ -250,9 +250,9 @@ class Trainer:
             measured = [x.detach() for x in terms.values()]
             if psnr:
                 measured.append(self._supervised_psnr(out["image"], v))
-            part = torch.stack(measured).double() / t.batch_size
+            part = torch.stack(measured).double()
             sums, names = (part if sums is None else sums + part), [*terms, "psnr"] if psnr else [*terms]
-        # the batch means on every process; then the same gradients everywhere
+        # the batch sums on every process; then the same gradients everywhere
         self.world.all_reduce_sum(sums)
         named = list(model.named_parameters())
         if self.poses is not None:
@@ -260,8 +260,8 @@ class Trainer:
         self.world.all_reduce_grads([p for _, p in named])
         # the step's one read back: its loss terms and the guard's values together
         checked, probed = self.guard.probe(sums[names.index("total")], named)
-        values = torch.cat([sums, probed]).tolist()
-        row = dict(zip(names, values[: len(names)]))
+        values = torch.cat([sums, *probed]).tolist()
+        row = {name: value / t.batch_size for name, value in zip(names, values)}  # the batch means
         verdict = self.guard.judge(self.step, checked, values[len(names):], named)
         counts = {}
         if verdict.action == "ok":
