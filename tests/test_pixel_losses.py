@@ -281,3 +281,17 @@ def test_sky_aware_loss_matches_the_former_formulation(device, cfg, sky_module):
         assert (a32.grad.cpu().double() - a64.grad).abs().max() < 1e-5 * a64.grad.abs().max()
     else:
         assert a32.grad is None
+
+
+def test_terms_in_no_loss_give_the_same_gradient_as_zero_weights(device):
+    """Backward with only the L1 in the loss (the opacity means get no cotangent: the shared
+    zero stands in for it) gives the gradients of the loss that weights those means by 0."""
+    pred, target, alpha, transient, sky = (t.float().to(device) for t in inputs(seed=5))
+    grads = []
+    for weights in ((1.0, None, None), (1.0, 0.0, 0.0)):
+        p, a = pred.clone().requires_grad_(), alpha.clone().requires_grad_()
+        r = pixel_losses(p, target, transient, a, sky)
+        sum(w * m for w, m in zip(weights, (r.l1, r.sky_opacity, r.static_opacity)) if w is not None).backward()
+        grads.append((p.grad, a.grad))
+    assert grads[0][1] is not None and torch.equal(grads[0][1], grads[1][1])
+    assert float(grads[0][0].abs().sum()) > 0 and torch.equal(grads[0][0], grads[1][0])

@@ -6,6 +6,7 @@ the masked image the D-SSIM reads, as one Warp kernel forward and one backward
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -67,7 +68,7 @@ class _PixelLosses(torch.autograd.Function):
         pred, target, alpha, transient, sky, weights = ctx.saved_tensors
         dev = pred.device
         v_filled = v_filled if v_filled is not None else torch.zeros_like(pred)
-        v_means = [v if v is not None else pred.new_zeros(()) for v in v_means]
+        v_means = [v if v is not None else _zero(dev) for v in v_means]
         v_pred, v_alpha = torch.empty_like(pred), torch.empty_like(alpha)
         with on_stream(dev):
             wp.launch(pixel_losses_backward, dim=pred.shape[0],
@@ -76,6 +77,13 @@ class _PixelLosses(torch.autograd.Function):
                               to_warp(weights), to_warp(v_pred, wp.vec3), to_warp(v_alpha)],
                       device=warp_device(dev))
         return v_pred, None, v_alpha if ctx.needs_input_grad[2] else None, None, None, None, None, None, None
+
+
+@functools.lru_cache(maxsize=8)
+def _zero(device: torch.device) -> torch.Tensor:
+    """A float32 0 [] on ``device``, made once: the cotangent of a mean that is in no loss (the
+    backward kernel only reads it), instead of a fill a step."""
+    return torch.zeros((), device=device)
 
 
 def _flat_mask(mask: torch.Tensor, image: torch.Tensor, name: str) -> torch.Tensor:
