@@ -276,9 +276,9 @@ class Trainer:
             for opt in [*self.optimizers.values(), *extra]:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
+            reduce = self.world.all_reduce_sum if self.world.size > 1 else None  # one process: nothing to stack
             counts = self.strategy.step_post_backward(model.params, self.optimizers, self.strategy_state, self.step,
-                                                      infos, generator=self.generator,
-                                                      all_reduce=self.world.all_reduce_sum)
+                                                      infos, generator=self.generator, all_reduce=reduce)
             if model.num_gaussians == 0:
                 raise TrainingDiverged(f"step {self.step}: every Gaussian was pruned; check the scene's masks and "
                                        "the densification settings")
