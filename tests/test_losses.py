@@ -74,6 +74,13 @@ def test_sky_aware_loss_sky_level_term():
     assert "level" not in without and on["level"].item() == pytest.approx(0.3)
     assert on["total"].item() == pytest.approx(without["total"].item() + 0.25 * 0.3, rel=1e-6)
     off = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, LossConfig(lambda_sky_level=0.0), sky_level=level)
+    # one photo's error (training's case) or several: the mean, and its gradient lambda / B each
+    for errors in ([0.3], [0.3, 0.1, 0.2]):
+        level = torch.tensor(errors, requires_grad=True)
+        total = sky_aware_loss(pred, target, alpha, transient, sky, l, l, None, cfg, sky_level=level)["total"]
+        total.backward()
+        assert total.item() == pytest.approx(without["total"].item() + 0.25 * sum(errors) / len(errors), rel=1e-6)
+        torch.testing.assert_close(level.grad, torch.full((len(errors),), 0.25 / len(errors)), rtol=1e-6, atol=0)
     assert "level" not in off
     with pytest.raises(ValueError, match="lambda_sky_level"):
         LossConfig(lambda_sky_level=-1.0)

@@ -165,7 +165,8 @@ def sky_aware_loss(
         terms["tv"] = total_variation(implicit_cubemap)
         weights["tv"] = cfg.lambda_tv
     if sky_level is not None and cfg.lambda_sky_level > 0:
-        terms["level"] = sky_level.mean()
+        # one photo (training's case): its value itself, no reduction forward and backward
+        terms["level"] = sky_level.reshape(()) if sky_level.numel() == 1 else sky_level.mean()
         weights["level"] = cfg.lambda_sky_level
     if cfg.mutual_distillation:
         terms["md"] = mutual_distillation(l_s, l_b)
