@@ -257,7 +257,7 @@ def test_steps_after_refine_stop_keep_no_statistics_and_train_alike():
         state, target, generator = strategy.initialize_state(params), target_image(), torch.Generator().manual_seed(0)
         for step in range(30):
             info, _ = forward_backward(strategy, params, opts, state, step, target)
-            kept = info["means2d"].grad is not None
+            kept = info["means2d"].retains_grad
             assert kept == (strategy.collects(step) or isinstance(strategy, RetainingAlways)), step
             before = state["grad2d"].clone(), state["count"].clone()
             strategy.step_post_backward(params, opts, state, step, info, generator=generator)
