@@ -179,8 +179,9 @@ def test_bad_input_names_the_culprit(synth_scene, tmp_path):
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
 
 
-def test_driver_measures_psnr_on_logged_steps_only(synth_scene, tmp_path, monkeypatch):
-    """The driver asks the step for its PSNR (about 12 ops a photo) on the steps it logs only;
+def test_driver_measures_psnr_on_logged_steps_and_the_first_only(synth_scene, tmp_path, monkeypatch):
+    """The driver asks the step for its PSNR (about 12 ops a photo) on the steps it logs only,
+    and on its first step (for the progress bar);
     metrics.jsonl holds the same values as a trainer that measures it on every step, and the
     parameters after the run are the same bit for bit (the CPU's steps are deterministic)."""
     cfg = preset("fast").replace(iterations=7, max_side=32, log_every=3, eval_every=0, preview_every=0,
@@ -189,7 +190,7 @@ def test_driver_measures_psnr_on_logged_steps_only(synth_scene, tmp_path, monkey
     monkeypatch.setattr(Trainer, "train_step", lambda self, psnr=True: asked.append(psnr) or step(self, psnr))
     trainer, _ = train(synth_scene, tmp_path / "run", cfg, progress=False)
     monkeypatch.undo()
-    assert asked == [False, False, True, False, False, True, True]
+    assert asked == [True, False, True, False, False, True, True]
     reference = Trainer(open_scene(synth_scene, trainer.cfg), trainer.cfg)
     expected = [reference.train_step() for _ in range(cfg.train.iterations)]
     rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
@@ -199,3 +200,8 @@ def test_driver_measures_psnr_on_logged_steps_only(synth_scene, tmp_path, monkey
         assert math.isfinite(r["psnr"]) and (r["psnr"], r["total"], r["l1"]) == (e["psnr"], e["total"], e["l1"])
     for k, p in trainer.model.params.items():
         assert torch.equal(p, reference.model.params[k]), k
+    # nothing logged: the bar's PSNR comes from every 10th step (and the first and the last)
+    asked.clear()
+    monkeypatch.setattr(Trainer, "train_step", lambda self, psnr=True: asked.append(psnr) or step(self, psnr))
+    train(synth_scene, tmp_path / "quiet", cfg.replace(iterations=12, log_every=0), progress=False)
+    assert asked == [True] + [False] * 8 + [True, False, True]

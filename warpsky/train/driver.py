@@ -198,11 +198,13 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
 
     bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not (progress and main))
     stopped = False
-    shown_psnr = float("nan")  # the bar shows the PSNR of the last logged step: only those measure it
+    # the bar shows the PSNR of the last step that measured it: this process's first step, then
+    # the logged ones (every 10th when nothing is logged); the others leave its ops out
+    shown_psnr, bar_every = None, t.log_every or 10
     with _StopFlag(stop_signals(world)) as stop:
         while trainer.step < t.iterations and not stopped:
             t0 = time.perf_counter()
-            row = trainer.train_step(psnr=due(t.log_every, trainer.step + 1))
+            row = trainer.train_step(psnr=shown_psnr is None or due(bar_every, trainer.step + 1))
             add_step_time(t0, wait=any(due(every, trainer.step) for every in (t.log_every, t.eval_every,
                                                                               t.preview_every, t.checkpoint_every)))
             shown_psnr = row.get("psnr", shown_psnr)
