@@ -3,6 +3,7 @@ photos, and a non-finite gradient, at small size. Training must neither produce 
 silently."""
 
 import dataclasses
+import math
 import shutil
 
 import numpy as np
@@ -14,6 +15,7 @@ from warpsky.config import preset
 from warpsky.eval import evaluate_views
 from warpsky.metrics import summarize
 from warpsky.run_folder import open_scene
+from warpsky.train.guard import StepGuard
 from warpsky.train.loop import Trainer
 
 STEPS = 60
@@ -81,6 +83,26 @@ def test_non_finite_gradient_is_skipped_not_applied(synth_scene):
         assert torch.equal(p.detach(), before[k]), k
     assert trainer.guard.events == [{"step": 1, "event": "skip", "non_finite": "opacities"}]
     assert trainer.train_step()["skipped"] == 0
+
+
+def test_a_rollback_row_holds_a_nan_psnr_only_where_one_was_asked_for(synth_scene):
+    """Repeated non-finite steps roll back to the last good snapshot; the row of that step says
+    so, with a NaN PSNR when the step measured one and no PSNR key when it did not (the driver's
+    progress bar then keeps the last measured value)."""
+    cfg = preset("fast")
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    trainer.guard = StepGuard(max_bad_in_row=2, snapshot_every=2)
+    assert trainer.train_step()["skipped"] == 0  # a good step: the snapshot
+
+    def two_bad_steps(psnr: bool) -> list[dict]:
+        # the rollback restores new parameter tensors: the hook goes with the old ones
+        trainer.model.params["opacities"].register_hook(lambda g: g * float("nan"))
+        return [trainer.train_step(psnr=psnr) for _ in range(2)]
+
+    rows = two_bad_steps(False) + two_bad_steps(True)
+    assert [r.get("rolled_back", 0) for r in rows] == [0, 1, 0, 1]
+    assert "psnr" not in rows[1] and math.isnan(rows[3]["psnr"])
+    assert [e["event"] for e in trainer.guard.events] == ["skip", "rollback", "skip", "rollback"]
 
 
 def test_long_run_keeps_improving_and_stays_finite(synth_scene):

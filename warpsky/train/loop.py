@@ -221,10 +221,11 @@ class Trainer:
         share). Returns the loss terms and, with ``psnr``, ``psnr`` [dB] on the supervised pixels
         (means over the batch), ``gaussians``, the strategy's counts and ``skipped`` (1 when the
         guard found a non-finite loss or gradient and no parameter moved). The PSNR feeds only
-        the logs, so its ops (about 12 a photo) run only when asked for: the driver asks on the
-        steps it logs; every process of a distributed run must ask alike. After repeated failures
-        the guard restores the last good in-memory snapshot (row ``rolled_back``: 1, ``psnr``
-        NaN; ``self.step`` goes back with it); see warpsky.train.guard."""
+        the logs and the progress bar, so its ops (about 12 a photo) run only when asked for (the
+        driver asks on its first step and the steps it logs); every process of a distributed run
+        must ask alike. After repeated failures the guard restores the last good in-memory
+        snapshot (row ``rolled_back``: 1, ``psnr`` NaN when asked for; ``self.step`` goes back
+        with it); see warpsky.train.guard."""
         model, t = self.model, self.cfg.train
         batch = self.draws.take(t.batch_size)
         slots = list(range(t.batch_size))[self.share]
@@ -288,7 +289,8 @@ class Trainer:
             self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
             # draw past the photos that led here, so the replay does not take the same path
             self.draws.take((failed_at - self.step + 1) * t.batch_size)
-            return {**row, "psnr": float("nan"), "gaussians": self.model.num_gaussians, "rolled_back": 1}
+            failed = {"psnr": float("nan")} if psnr else {}  # the PSNR measured was of the state left behind
+            return {**row, **failed, "gaussians": self.model.num_gaussians, "rolled_back": 1}
         self.step += 1
         row.update(gaussians=model.num_gaussians, skipped=int(verdict.action != "ok"), **counts)
         return row
