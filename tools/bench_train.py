@@ -207,6 +207,15 @@ def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device, iter
     return Trainer(open_scene(scene_dir, cfg), cfg, device)
 
 
+def driver_step(trainer) -> dict:
+    """One training step as ``warpsky train`` takes it: the PSNR (about 12 ops a photo) measured
+    only on the steps its driver logs."""
+    from warpsky.train.driver import is_due
+
+    t = trainer.cfg.train
+    return trainer.train_step(psnr=is_due(t.log_every, trainer.step + 1, t.iterations))
+
+
 def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     """``steps`` training steps with each stage of Trainer.train_step timed (instance and
     module attributes wrapped for the duration, then restored)."""
@@ -224,7 +233,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     try:
         for _ in range(steps):
             with clock.stage("step"):
-                trainer.train_step()
+                driver_step(trainer)
     finally:
         for name in ("view_appearance", "render"):
             delattr(model, name)
@@ -242,7 +251,7 @@ def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None
     trainer = warpsky_trainer(scene_dir, "method" if "method" in args.runs else "baseline", args, device,
                               total_steps(args))
     for _ in range(steps):
-        trainer.train_step()
+        driver_step(trainer)
     if "gsplat" in args.runs:
         from gsplat import rasterization
 
@@ -268,13 +277,14 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     clock.sync()
     t0 = time.perf_counter()
     for _ in range(args.iterations):
-        trainer.train_step()
+        driver_step(trainer)
     clock.sync()
     seconds = time.perf_counter() - t0
     peak = peak_mb(device)
     profile_warpsky(trainer, clock, args.profile_steps)
     if args.host_profile:
-        print(f"host profile, warpsky {kind}:\n" + host_profile(trainer.train_step, args.host_profile, device), flush=True)
+        table = host_profile(lambda: driver_step(trainer), args.host_profile, device)
+        print(f"host profile, warpsky {kind}:\n" + table, flush=True)
     scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
     return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
                 gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)

@@ -165,6 +165,12 @@ def _open_trainer(run: RunDir, scene_dir: str | os.PathLike | None, cfg: RunConf
         return Trainer(open_scene(scene_dir, cfg, run.root / "undistorted"), cfg, device, world), board()
 
 
+def is_due(every: int, step: int, iterations: int) -> bool:
+    """Whether what runs every ``every`` steps (0: never) of a run of ``iterations`` steps runs
+    after step ``step`` (and after the last): logs, evaluations, previews, checkpoints."""
+    return bool(every) and (step % every == 0 or step == iterations)
+
+
 def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
                 board: TensorBoardLog | None) -> tuple[Trainer, bool]:
     """Steps until ``cfg.train.iterations`` or a Ctrl-C (on any process); rank 0 logs (to
@@ -180,8 +186,7 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
             board.row(row)
 
     def due(every: int, step: int) -> bool:
-        """Whether what runs every ``every`` steps (0: never) runs after step ``step`` (and after the last)."""
-        return bool(every) and (step % every == 0 or step == t.iterations)
+        return is_due(every, step, t.iterations)
 
     cuda = trainer.device.type == "cuda"
 
