@@ -44,7 +44,7 @@ def interleaved_step_seconds(runs: list[Path], steps: int = 100, chunk: int = 10
         for k, trainer in enumerate(trainers):
             t0 = time.perf_counter()
             for _ in range(chunk):
-                trainer.train_step()
+                trainer.train_step(psnr=False)  # timed without the log-only PSNR ops (both sides alike)
             seconds[k] += time.perf_counter() - t0
     return [s / (steps // chunk * chunk) for s in seconds]
 

@@ -167,7 +167,7 @@ def main() -> None:
     peak_tensors = 0
     t0 = time.perf_counter()
     for _ in tqdm(range(steps), desc=f"training ({args.photos} photos)", unit="step"):
-        trainer.train_step()
+        trainer.train_step(psnr=False)  # memory, not quality: no log-only PSNR
         if device.type == "cpu":
             peak_tensors = max(peak_tensors, trainer_bytes(trainer))
     if device.type == "cuda":
