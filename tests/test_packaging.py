@@ -72,3 +72,21 @@ def test_cli_help_lists_its_commands(capsys):
     out = capsys.readouterr().out
     for name in cli.COMMANDS:
         assert name in out
+
+
+def test_source_folder_without_kernels_names_the_cause(tmp_path):
+    """warpsky's source folder imported in place of the package (``python -m warpsky`` in a
+    checkout's root with a non-editable install): an ImportError naming the folder and the way
+    out at ``import warpsky``, not a bare "No module named 'warpsky.kernels'" from the first kernel
+    import. Python runs without site-packages (-S), so no install can supply warpsky.kernels."""
+    import shutil
+    import sys
+
+    shutil.copytree(ROOT / "warpsky", tmp_path / "warpsky", ignore=shutil.ignore_patterns("__pycache__"))
+    done = subprocess.run([sys.executable, "-S", "-c", "import warpsky"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 1
+    message = done.stderr.strip().splitlines()[-1]
+    assert message.startswith(f"ImportError: warpsky was imported from {(tmp_path / 'warpsky').resolve()}, "
+                              "a source folder without warpsky.kernels")
+    assert "pip install -e ." in message
