@@ -3,6 +3,8 @@
 import pytest
 import torch
 
+import warpsky
+
 from compare import assert_forward_close, assert_grads_close, render_both
 from gaussian_scenes import random_scene
 
@@ -38,7 +40,6 @@ def test_many_overlapping_gaussians(device):
 
 def test_meta_outputs(device):
     scene = random_scene(n=25, device=device).to(torch.float32, requires_grad=True)
-    import warpsky
     rgb, alpha, meta = warpsky.rasterize(*scene.args(), absgrad=True)
     meta["means2d"].retain_grad()
     assert meta["depth"].shape == (scene.height, scene.width, 1)
@@ -54,13 +55,39 @@ def test_meta_outputs(device):
     assert float(absgrad[visible].sum()) > 0.0
 
 
+def test_screen_space_gradient_matches_reference(device):
+    """meta["means2d"].grad, the pixel-space gradient the densification statistics read
+    (warpsky.strategy), equals d loss / d means2d of the float64 twin's projected means, for the
+    visible Gaussians, with a cotangent on rgb and alpha (the means3d gradients above flow
+    through it, but a wrong value here would change only how many Gaussians grow)."""
+    from warpsky import reference
+
+    scene = random_scene(n=60, width=40, height=30, seed=3, device=device)
+    sw = scene.to(torch.float32, requires_grad=True)
+    rgb, alpha, meta = warpsky.rasterize(*sw.args())
+    meta["means2d"].retain_grad()
+    g = torch.Generator().manual_seed(1)
+    cot_rgb = torch.randn(scene.height, scene.width, 3, generator=g, dtype=torch.float64)
+    cot_alpha = torch.randn(scene.height, scene.width, 1, generator=g, dtype=torch.float64)
+    ((rgb.double().cpu() * cot_rgb).sum() + (alpha.double().cpu() * cot_alpha).sum()).backward()
+    sr = scene.to(torch.float64, requires_grad=True, device="cpu")
+    means, quats, scales, opacities, colors, viewmat, K, width, height = sr.args()
+    means2d, conics, depths, valid = reference.project(means, quats, scales, viewmat, K, width, height)
+    means2d.retain_grad()
+    r_rgb, r_alpha, _ = reference.blend(means2d, conics, colors, opacities, depths, valid, width, height)
+    ((r_rgb * cot_rgb).sum() + (r_alpha * cot_alpha).sum()).backward()
+    visible = (meta["radii"] > 0).cpu()
+    assert 40 < int(visible.sum()) <= 60, "most of the scene's Gaussians should be visible"
+    torch.testing.assert_close(meta["means2d"].grad.double().cpu()[visible], means2d.grad[visible],
+                               rtol=1e-4, atol=1e-5)
+
+
 def test_sh_pair_equals_one_tensor(device):
     """rasterize with colors = (sh0, shN) renders what the one [N,16,3] tensor renders, bit for
     bit (the kernels read the same coefficients), and gives the same gradients, split: bit for
     bit on the CPU; on CUDA the blend backward adds each block's sums atomically in no fixed
     order, so gradients of two identical calls differ in the last bits there (up to 6e-7
     relative, measured on an H100, 2026-12-15) and are compared to float32 rounding."""
-    import warpsky
 
     scene = random_scene(n=40, sh_degree=3, seed=5, device=device)
     leaves = lambda: [t.detach().clone().requires_grad_() for t in (scene.means, scene.quats, scene.scales)]  # noqa: E731
