@@ -10,7 +10,13 @@ nothing of it is committed. Its loop here is gsplat's usual plain 3DGS: the same
 as warpsky's (sparse points, nearest-neighbour scales, SH degree 3 rising a band at a time), one
 Adam per parameter with 3DGS's rates (fused, as warpsky's), ``gsplat.DefaultStrategy`` with its
 defaults but the schedule of warpsky's runs (both the 3DGS schedule scaled to the run's length),
-and 0.8 L1 + 0.2 D-SSIM over a black background. Both loops use warpsky's D-SSIM
+and 0.8 L1 + 0.2 D-SSIM over a black background. gsplat 1.5.3's ``DefaultStrategy`` never runs its
+periodic opacity reset (its condition ``step % self.reset_every == 0 & step > 0`` parses as a
+chained comparison ending in ``0 > 0``): the loop probes the installed strategy for that
+(:func:`gsplat_resets_opacities`) and, where it skips the reset, applies it with gsplat's own
+``reset_opa`` on the strategy's schedule, so that both loops run 3DGS's schedule (without it, on
+the statue at 626 px, gsplat's loop grew 691k Gaussians against warpsky's 97k and scored 1.4 dB
+less: docs/results.md, 2026-12-22). Both loops use warpsky's D-SSIM
 (``warpsky.losses.masked_dssim``: fused Warp kernels on CUDA, as gsplat's own trainer uses the
 fused-ssim package), so the comparison is of the rest of the step.
 
@@ -292,6 +298,24 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
 
 # ----------------------------------------------------------------------------------------- gsplat
 
+def gsplat_resets_opacities(strategy_type) -> bool:
+    """Whether ``strategy_type`` (gsplat's DefaultStrategy class) clamps the opacities at a step
+    of its reset schedule: one Gaussian of opacity 0.5, no refine due, step = reset_every, on the
+    CPU. gsplat 1.5.3's does not (module doc)."""
+    params = torch.nn.ParameterDict({
+        "means": torch.zeros(1, 3), "quats": torch.tensor([[1.0, 0.0, 0.0, 0.0]]), "scales": torch.zeros(1, 3),
+        "opacities": torch.zeros(1), "sh0": torch.zeros(1, 1, 3), "shN": torch.zeros(1, 15, 3)})
+    optimizers = {k: torch.optim.Adam([v], lr=0.0) for k, v in params.items()}
+    strategy = strategy_type(verbose=False, refine_start_iter=10, refine_stop_iter=10, refine_every=3, reset_every=2)
+    state = strategy.initialize_state(scene_scale=1.0)
+    means2d = torch.zeros(1, 1, 2, requires_grad=True)
+    means2d.grad = torch.zeros(1, 1, 2)
+    info = {"width": 8, "height": 8, "n_cameras": 1, "radii": torch.ones(1, 1, 2), "gaussian_ids": None,
+            "means2d": means2d}
+    strategy.step_post_backward(params, optimizers, state, 2, info, packed=False)
+    return bool(torch.sigmoid(params["opacities"]).max() < 0.5)
+
+
 def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     """gsplat's plain 3DGS loop (module doc) over warpsky's scene loading and initial Gaussians."""
     from gsplat import DefaultStrategy, rasterization
@@ -314,6 +338,12 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
                                refine_every=t.refine_every, reset_every=t.reset_every)
     strategy.check_sanity(params, optimizers)
     state = strategy.initialize_state(scene_scale=extent)
+    from gsplat.strategy.ops import reset_opa
+
+    skips_reset = not gsplat_resets_opacities(DefaultStrategy)
+    if skips_reset:
+        print("gsplat's DefaultStrategy skips its opacity reset (gsplat 1.5.3's condition): the loop applies it",
+              flush=True)
     views = [trainer.view(i) for i in ids]
     generator = torch.Generator().manual_seed(args.seed)
     ones = None
@@ -344,6 +374,8 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
                 opt.zero_grad(set_to_none=True)
         with stage("densification"):
             strategy.step_post_backward(params, optimizers, state, i, info, packed=False)
+            if skips_reset and 0 < i < strategy.refine_stop_iter and i % strategy.reset_every == 0:
+                reset_opa(params, optimizers, state, value=strategy.prune_opa * 2.0)
 
     reset_peak(device)
     clock = StageClock(device)
