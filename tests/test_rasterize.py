@@ -88,7 +88,6 @@ def test_sh_pair_equals_one_tensor(device):
     bit on the CPU; on CUDA the blend backward adds each block's sums atomically in no fixed
     order, so gradients of two identical calls differ in the last bits there (up to 6e-7
     relative, measured on an H100, 2026-12-15) and are compared to float32 rounding."""
-
     scene = random_scene(n=40, sh_degree=3, seed=5, device=device)
     leaves = lambda: [t.detach().clone().requires_grad_() for t in (scene.means, scene.quats, scene.scales)]  # noqa: E731
     cot = torch.randn(scene.height, scene.width, 3, generator=torch.Generator().manual_seed(4)).to(device)

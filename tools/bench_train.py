@@ -319,6 +319,7 @@ def gsplat_resets_opacities(strategy_type) -> bool:
 def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
     """gsplat's plain 3DGS loop (module doc) over warpsky's scene loading and initial Gaussians."""
     from gsplat import DefaultStrategy, rasterization
+    from gsplat.strategy.ops import reset_opa
 
     from warpsky.losses import masked_dssim
     from warpsky.model import sh_coefficients
@@ -338,8 +339,6 @@ def run_gsplat(scene_dir: Path, args, device: torch.device) -> dict:
                                refine_every=t.refine_every, reset_every=t.reset_every)
     strategy.check_sanity(params, optimizers)
     state = strategy.initialize_state(scene_scale=extent)
-    from gsplat.strategy.ops import reset_opa
-
     skips_reset = not gsplat_resets_opacities(DefaultStrategy)
     if skips_reset:
         print("gsplat's DefaultStrategy skips its opacity reset (gsplat 1.5.3's condition): the loop applies it",
