@@ -2,7 +2,9 @@
 repository root holds only what the design fixes, and kernels/ stays Warp only."""
 
 import ast
+import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -79,9 +81,6 @@ def test_source_folder_without_kernels_names_the_cause(tmp_path):
     checkout's root with a non-editable install): an ImportError naming the folder and the way
     out at ``import warpsky``, not a bare "No module named 'warpsky.kernels'" from the first kernel
     import. Python runs without site-packages (-S), so no install can supply warpsky.kernels."""
-    import shutil
-    import sys
-
     shutil.copytree(ROOT / "warpsky", tmp_path / "warpsky", ignore=shutil.ignore_patterns("__pycache__"))
     done = subprocess.run([sys.executable, "-S", "-c", "import warpsky"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=60)

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import warpsky
+from warpsky import reference
 
 from compare import assert_forward_close, assert_grads_close, render_both
 from gaussian_scenes import random_scene
@@ -60,8 +61,6 @@ def test_screen_space_gradient_matches_reference(device):
     (warpsky.strategy), equals d loss / d means2d of the float64 twin's projected means, for the
     visible Gaussians, with a cotangent on rgb and alpha (the means3d gradients above flow
     through it, but a wrong value here would change only how many Gaussians grow)."""
-    from warpsky import reference
-
     scene = random_scene(n=60, width=40, height=30, seed=3, device=device)
     sw = scene.to(torch.float32, requires_grad=True)
     rgb, alpha, meta = warpsky.rasterize(*sw.args())
