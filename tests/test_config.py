@@ -56,7 +56,7 @@ def test_default_preset_is_the_3dgs_schedule():
     assert (t.grow_grad2d, t.grow_scale3d, t.prune_opa, t.prune_scale3d) == (0.0002, 0.01, 0.005, 0.1)
     assert (t.refine_start, t.refine_stop, t.refine_every, t.reset_every, t.cap_max) == (500, 15_000, 100, 3000, 1_000_000)
     assert not t.baseline and not t.absgrad and t.max_side == 0 and t.downscale == 1.0
-    assert (t.lr_model, t.lr_sky_texels, t.lr_model_decay) == (1e-3, 1e-2, 0.1)
+    assert (t.lr_model, t.lr_sky_texels, t.lr_model_decay) == (1e-3, 1e-2, 0.01)
 
 
 def test_quality_schedule_fits_its_length():

@@ -258,12 +258,17 @@ class TrainConfig:
     """Encoders, sky MLP, fine sky encoder and appearance MLP (one Adam)."""
     lr_sky_texels: float = 1e-2
     """T_sky, the implicit cubemap (a texture: a larger rate, as for the Gaussians' colours)."""
-    lr_model_decay: float = 0.1
+    lr_model_decay: float = 0.01
     """The networks' and T_sky's rates fall log-linearly to this fraction of themselves at the
     last step (1: constant). At a constant rate the appearance networks kept swinging to the end
     (one photo a step; a 1,600-step run's held-out PSNR went 22.4, 23.3, 22.3, 22.5, 21.8 dB over
     its last five evaluations); decayed to 0.1, the generated scene's held-out views gained 1.2
-    to 2.2 dB at 800 steps (docs/results.md)."""
+    to 2.2 dB at 800 steps. Decayed to 0.1 over a long run they still overfit the training
+    photos late (held-out PSNR fell from its peak at 5,000 of 7,000 steps); decayed to 0.01, the
+    statue's held-out training photos at 626 px gained 0.31 dB (full protocol) and 0.27 dB
+    (half) over three seeds, every seed on both, and its test photos reached 22.54 / 22.04 dB
+    over six (docs/results.md, 2026-12-22 evening). At the 800-1,000 steps of the short presets
+    0.01 bought nothing (-0.04 / -0.29 dB at 96 px), so they keep 0.1."""
 
     # density control (warpsky.strategy.DensityControl, whose defaults these are and whose
     # doc says more; lengths in scene extents)
@@ -433,6 +438,7 @@ def _fast() -> RunConfig:
             grow_grad2d=0.002, refine_start=40, refine_stop=160, refine_every=40, reset_every=10_000, cap_max=3000,
             log_every=10, eval_every=0, checkpoint_every=0, preview_every=0,
             appearance_crop=1.0,  # whole photos at these sizes (TrainConfig.appearance_crop)
+            lr_model_decay=0.1,  # a short schedule (TrainConfig.lr_model_decay)
         ),
         model=ModelConfig(
             embedding_dim=16, encoder_input_size=64, encoder_channels=(8, 16, 16), cubemap_channels=4, cubemap_size=16,
