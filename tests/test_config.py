@@ -67,6 +67,12 @@ def test_quality_schedule_fits_its_length():
     assert t.grow_grad2d == pytest.approx(0.001 * 96 / 128)
 
 
+def test_networks_decay_to_a_hundredth_in_the_long_presets_only():
+    """lr_model_decay: 0.01 for the runs of 3,000 steps or more, 0.1 for the 200-1,000-step ones."""
+    assert {name: preset(name).train.lr_model_decay for name in ("fast", "balanced", "quality", "default")} == {
+        "fast": 0.1, "balanced": 0.1, "quality": 0.01, "default": 0.01}
+
+
 def test_presets_cost_more_in_order():
     sizes = [_named(preset(n))[:6] for n in ("fast", "balanced", "quality")]
     for cheaper, dearer in zip(sizes, sizes[1:]):

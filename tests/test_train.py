@@ -95,7 +95,6 @@ def test_model_learning_rates_decay_over_the_run(synth_scene):
         trainer.train_step()
     # the step that ran as step 2 set its rates
     assert [g["lr"] for g in trainer.model_optimizer.param_groups] == pytest.approx(trainer.model_lrs(2))
-    assert preset("fast").train.lr_model_decay == 0.1
 
 
 def test_the_model_renders_the_sh_degree_of_the_step(synth_scene):

@@ -267,8 +267,10 @@ class TrainConfig:
     photos late (held-out PSNR fell from its peak at 5,000 of 7,000 steps); decayed to 0.01, the
     statue's held-out training photos at 626 px gained 0.31 dB (full protocol) and 0.27 dB
     (half) over three seeds, every seed on both, and its test photos reached 22.54 / 22.04 dB
-    over six (docs/results.md, 2026-12-22 evening). At the 800-1,000 steps of the short presets
-    0.01 bought nothing (-0.04 / -0.29 dB at 96 px), so they keep 0.1."""
+    over six (docs/results.md, 2026-12-22 evening); the quality preset's 3,000 steps on those
+    photos at 128 px gained 0.53 / 0.48 dB over three seeds (one seed +1.5, two within 0.3 either
+    way), so it decays to 0.01 too. At the 200-1,000 steps of fast and balanced 0.01 bought
+    nothing (-0.04 / -0.29 dB at 96 px), so they keep 0.1."""
 
     # density control (warpsky.strategy.DensityControl, whose defaults these are and whose
     # doc says more; lengths in scene extents)
@@ -474,8 +476,9 @@ def _quality() -> RunConfig:
     """The most of the short-schedule presets, sized for a GPU but still measurable on the CPU:
     128 px photos, QUALITY_ITERATIONS steps, SH degree 3, 100,000 Gaussians at most, a 64-texel
     cubemap, the full-size networks of ModelConfig with encoders on 128 px. Learning rates as
-    balanced (still a short schedule); the growth threshold scaled to the image size (the mean
-    NDC gradient of a Gaussian falls as 1 / image side: 0.001 x 96 / 128)."""
+    balanced (still a short schedule), but the networks' decayed to 0.01 as in the default preset;
+    the growth threshold scaled to the image size (the mean NDC gradient of a Gaussian falls as
+    1 / image side: 0.001 x 96 / 128)."""
     balanced = _balanced()
     return dataclasses.replace(
         balanced,
@@ -484,6 +487,7 @@ def _quality() -> RunConfig:
             sh_degree_interval=QUALITY_ITERATIONS // 6, grow_grad2d=0.00075,
             refine_start=QUALITY_ITERATIONS // 10, refine_stop=QUALITY_ITERATIONS * 8 // 10,
             refine_every=QUALITY_ITERATIONS // 20, cap_max=100_000,
+            lr_model_decay=0.01,  # long enough to overfit late, as the default preset (TrainConfig.lr_model_decay)
             eval_every=QUALITY_ITERATIONS // 4, checkpoint_every=QUALITY_ITERATIONS // 4,
             preview_every=QUALITY_ITERATIONS // 4,
         ),
