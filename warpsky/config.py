@@ -487,7 +487,7 @@ def _quality() -> RunConfig:
             sh_degree_interval=QUALITY_ITERATIONS // 6, grow_grad2d=0.00075,
             refine_start=QUALITY_ITERATIONS // 10, refine_stop=QUALITY_ITERATIONS * 8 // 10,
             refine_every=QUALITY_ITERATIONS // 20, cap_max=100_000,
-            lr_model_decay=0.01,  # long enough to overfit late, as the default preset (TrainConfig.lr_model_decay)
+            lr_model_decay=TrainConfig.lr_model_decay,  # long enough to overfit late: the default preset's decay
             eval_every=QUALITY_ITERATIONS // 4, checkpoint_every=QUALITY_ITERATIONS // 4,
             preview_every=QUALITY_ITERATIONS // 4,
         ),
