@@ -48,6 +48,10 @@ Gaussians stay those of step 2), e.g. 15,002 for steps after the schedule's ``re
 
 On the CPU kornia's SSIM (``warpsky.losses._dssim``, about 180 ops) stands in for CUDA's two
 fused launches.
+
+The run ``method-eager`` is the method with ``TrainConfig.cuda_graphs`` off (its neural sky and
+fine sky encoder eager, warpsky/train/graphs.py): ``--runs baseline method method-eager`` measures
+what the graphs buy on one card in one run.
 """
 
 from __future__ import annotations
@@ -68,7 +72,8 @@ from bench_raster import machine_line  # noqa: E402
 from op_count import count_ops  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNS = ("gsplat", "baseline", "method")
+#: "method-eager": the method without its CUDA graphs (TrainConfig.cuda_graphs off), to compare in one run
+RUNS = ("gsplat", "baseline", "method", "method-eager")
 
 
 class StageClock:
@@ -210,6 +215,8 @@ def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device, iter
     cfg = cfg.replace(max_side=args.max_side, seed=args.seed)
     if kind == "baseline":
         cfg = as_baseline(cfg)
+    elif kind == "method-eager":
+        cfg = cfg.replace(cuda_graphs=False)
     return Trainer(open_scene(scene_dir, cfg), cfg, device)
 
 
@@ -254,8 +261,8 @@ def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None
     gsplat among the runs, one gsplat rasterization of the trainer's Gaussians too: gsplat builds
     its CUDA extension at first use (112 s on an H100 on 2026-12-21, which fell inside gsplat's
     timed loop and gave it 3.4 it/s instead of about 130)."""
-    trainer = warpsky_trainer(scene_dir, "method" if "method" in args.runs else "baseline", args, device,
-                              total_steps(args))
+    kind = "method" if any(k.startswith("method") for k in args.runs) else "baseline"
+    trainer = warpsky_trainer(scene_dir, kind, args, device, total_steps(args))
     for _ in range(steps):
         driver_step(trainer)
     if "gsplat" in args.runs:
@@ -447,7 +454,7 @@ def main() -> None:
                     help="time nothing: count the torch ops and Warp launches of N steps per warpsky function")
     ap.add_argument("--count-at", type=int, metavar="S", help="--count-ops: count steps S, S+1, ... (default 2)")
     ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
-    ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
+    ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS[:3]))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md")
     ap.add_argument("--no-append", action="store_true", help="print only")

@@ -203,6 +203,10 @@ class TrainConfig:
     baseline: bool = False
     """Plain 3DGS: no appearance encoders or MLP, no sky, no masks (L1 + D-SSIM on every pixel
     over a black background). Same loop, same densification."""
+    cuda_graphs: bool = True
+    """On CUDA, the neural sky and the fine sky encoder run forward and backward as CUDA graphs,
+    captured once (warpsky.train.graphs): fewer kernel launches a step, the same values to float
+    rounding. Used only where a process renders one photo a step; off: the eager modules."""
 
     # images
     max_side: int = 0

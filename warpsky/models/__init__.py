@@ -31,7 +31,9 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+from typing import Callable, Iterator
 
 import torch
 from torch import nn
@@ -221,6 +223,26 @@ class SkyAwareModel(nn.Module):
         )
         # registered last: checkpoints from before it list the other parameters in the same order
         self.background = None if cfg.sky_module else LearnedBackground(E if cfg.appearance_model else 0)
+        self._replaced: dict[str, Callable[..., torch.Tensor]] = {}  # see parts()
+
+    @contextlib.contextmanager
+    def parts(self, replacements: dict[str, Callable[..., torch.Tensor]]) -> Iterator[None]:
+        """Within the block, calls of the neural sky (``"sky"``) and the fine sky encoder
+        (``"fine_sky"``) go to ``replacements``' callables of the same arguments and results
+        (the training step's CUDA graphs, :mod:`warpsky.train.graphs`) instead of the modules;
+        the parts not named stay the modules. Outside it, and after it, the modules."""
+        unknown = set(replacements) - {"sky", "fine_sky"}
+        if unknown:
+            raise ValueError(f"only 'sky' and 'fine_sky' can be replaced, got {sorted(unknown)}")
+        saved, self._replaced = self._replaced, dict(replacements)
+        try:
+            yield
+        finally:
+            self._replaced = saved
+
+    def _part(self, name: str) -> Callable[..., torch.Tensor]:
+        """The callable that runs part ``name`` now: its replacement in :meth:`parts`, else the module."""
+        return self._replaced.get(name) or getattr(self, name)
 
     def encode(self, photo: torch.Tensor, sky_mask: torch.Tensor,
                static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -253,7 +275,7 @@ class SkyAwareModel(nn.Module):
             if not torch.isfinite(sky_cubemap).all():
                 raise ValueError("sky_cubemap contains NaN or Inf")
             return self._compose(l_s, l_b, sky_cubemap, None)
-        cubemap = self.sky(l_s) if self.sky is not None else None
+        cubemap = self._part("sky")(l_s) if self.sky is not None else None
         return self._compose(l_s, l_b, cubemap, sky_gain if cubemap is not None else None)
 
     def _check_embeddings(self, l_s: torch.Tensor, l_b: torch.Tensor | None) -> None:
@@ -271,7 +293,7 @@ class SkyAwareModel(nn.Module):
         as :attr:`Appearance.sky_level`."""
         if gain is not None:
             cubemap = cubemap * gain[:, None, :, None, None].to(cubemap.dtype)
-        l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
+        l_sf = self._part("fine_sky")(l_s, cubemap) if self.fine_sky is not None else l_s
         background = self.background(l_b, l_s.shape[0]) if self.background is not None else None
         return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=cubemap, background=background, sky_gain=gain,
                           sky_level=sky_level)
@@ -296,7 +318,7 @@ class SkyAwareModel(nn.Module):
             return self.appearance_from(l_s, l_b)
         if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
             raise ValueError(f"sky_rays must be [B, H, W, 3] of the photo, got {tuple(sky_rays.shape)}")
-        raw = self.sky(l_s)
+        raw = self._part("sky")(l_s)
         predicted = torch.stack([cubemap_lookup(r.reshape(-1, 3).float(), raw[b].float(), validate=False).reshape(r.shape)
                                  for b, r in enumerate(sky_rays)])
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])

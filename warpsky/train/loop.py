@@ -29,8 +29,10 @@ appearance: step 2 reads no photo and step 3 bakes nothing into the colours.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import random
+import warnings
 
 import torch
 
@@ -44,6 +46,7 @@ from warpsky.strategy import DefaultStrategy
 
 from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers
 from .distributed import World
+from .graphs import capture_sky_parts
 from .guard import StepGuard, TrainingDiverged
 from .photos import PREFETCH, DrawOrder, PhotoStore
 from .poses import PoseRefiner
@@ -97,6 +100,9 @@ class Trainer:
         self.strategy_state = self.strategy.initialize_state(self.model.params)
         self.step = 0
         self.train_seconds = 0.0
+        #: the networks' CUDA graphs for the step's appearance (warpsky.train.graphs), captured
+        #: before the photo store starts its threads; {}: the eager modules
+        self.graphs = self._capture_graphs()
         self.draws = DrawOrder(self.train_ids, t.seed)
         self.generator = torch.Generator(self.device).manual_seed(t.seed + 1)  # ray jitter, split samples
         self.photos = PhotoStore(scene, self.device, masks=self.needs_masks)
@@ -134,6 +140,22 @@ class Trainer:
         _, eps_factor, betas = batch_adam(t.batch_size)
         return torch.optim.Adam(groups + ([{"params": background, "lr": lr_model}] if background else []),
                                 eps=1e-8 * eps_factor, betas=betas, fused=True)
+
+    def _capture_graphs(self) -> dict:
+        """:func:`~warpsky.train.graphs.capture_sky_parts` of the networks where they apply: on
+        CUDA, with ``TrainConfig.cuda_graphs``, and when this process renders one photo a step
+        (each graph replayed once between optimiser steps, as that module requires); else {}."""
+        t, networks = self.cfg.train, self.model.networks
+        if networks is None or not t.cuda_graphs or self.device.type != "cuda":
+            return {}
+        if len(range(t.batch_size)[self.share]) != 1:
+            return {}
+        try:
+            return capture_sky_parts(networks)
+        except RuntimeError as e:  # a torch or driver that cannot capture: the step runs them eager
+            warnings.warn(f"CUDA graph capture of the neural sky failed ({e}); its modules run eager "
+                          "(--no-cuda-graphs skips the attempt)", RuntimeWarning, stacklevel=2)
+            return {}
 
     def _make_poses(self) -> tuple[PoseRefiner | None, torch.optim.Adam | None]:
         """The training photos' pose corrections and their Adam (None, None with lr_pose 0)."""
@@ -234,7 +256,8 @@ class Trainer:
             v = self.posed_view(batch[slot])
             if n == 0:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
-            app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot))
+            with model.networks.parts(self.graphs) if self.graphs else contextlib.nullcontext():
+                app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot))
             out = model.render(v, app, jitter=model.has_sky, generator=self._jitter_generator(slot),
                                absgrad=self.strategy.absgrad and self.strategy.collects(self.step))
             terms = sky_aware_loss(
