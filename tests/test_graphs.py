@@ -58,56 +58,76 @@ def test_trainer_on_the_cpu_runs_the_eager_modules(synth_scene):
 @needs_cuda
 def test_graphs_match_the_eager_modules_over_optimiser_steps():
     """Three steps of Adam on a loss through the graphed sky and fine encoder, and the same steps
-    on an eager copy: the loss, the gradients of every parameter and of l_s, and the parameters
-    after each step agree to float32 rounding (the graphs read the parameters that the optimiser
-    updates in place)."""
+    on an eager copy, in float64 (no TF32, and rounding far below the tolerance, so that only the
+    graphs' own mistakes could show): the loss, the gradients of every parameter and of l_s, and
+    the parameters after each step agree to 1e-10 (the graphs read the parameters that the
+    optimiser updates in place)."""
     torch.manual_seed(0)
-    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda()
+    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager_model = copy.deepcopy(graphed_model)
     parts = capture_sky_parts(graphed_model)
     assert sorted(parts) == ["fine_sky", "sky"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
+    like = dict(device="cuda", dtype=torch.float64)
     for step in range(3):
-        l_s = torch.randn(1, 16, device="cuda")
-        gain = torch.rand(1, 3, 1, 1, device="cuda") + 0.5
-        weights = (torch.randn(1, 6, 3, 16, 16, device="cuda"), torch.randn(1, 32, device="cuda"))
+        l_s = torch.randn(1, 16, **like)
+        gain = torch.rand(1, 3, 1, 1, **like) + 0.5
+        weights = (torch.randn(1, 6, 3, 16, 16, **like), torch.randn(1, 32, **like))
         results = []
         for model, sky, fine in ((graphed_model, parts["sky"], parts["fine_sky"]),
                                  (eager_model, eager_model.sky, eager_model.fine_sky)):
             x = l_s.clone().requires_grad_(True)
             loss = _sky_loss(sky, fine, x, gain, weights)
             loss.backward()
-            results.append((loss.detach(), x.grad, {n: p.grad.clone() for n, p in model.named_parameters()
-                                                    if p.grad is not None}))
+            results.append((loss.detach(), x.grad.clone(), {n: p.grad.clone() for n, p in model.named_parameters()
+                                                            if p.grad is not None}))
         (loss_g, ls_g, grads_g), (loss_e, ls_e, grads_e) = results
-        torch.testing.assert_close(loss_g, loss_e, rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(ls_g, ls_e, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(loss_g, loss_e, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(ls_g, ls_e, rtol=1e-10, atol=1e-10)
         assert sorted(grads_g) == sorted(grads_e) and len(grads_e) > 0
         for name in grads_e:
-            torch.testing.assert_close(grads_g[name], grads_e[name], rtol=1e-5, atol=1e-6, msg=f"{name}, step {step}")
+            err = float((grads_g[name] - grads_e[name]).abs().max())
+            assert err <= 1e-10 * (1 + float(grads_e[name].abs().max())), f"{name}, step {step}: max abs diff {err:.3g}"
         for opt in opts:
             opt.step()
             opt.zero_grad(set_to_none=True)
         for (name, a), b in zip(graphed_model.named_parameters(), eager_model.parameters()):
-            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{name} after step {step}")
+            err = float((a - b).abs().max())
+            assert err <= 1e-10, f"{name} after step {step}: max abs diff {err:.3g}"
+
+
+def _first_step_gradients(trainer: Trainer) -> dict[str, torch.Tensor]:
+    """Every parameter's gradient in the trainer's first step, as its guard reads them (before
+    any optimiser)."""
+    seen = {}
+    probe = trainer.guard.probe
+
+    def record(loss, named):
+        seen.update({n: p.grad.clone() for n, p in named if p.grad is not None})
+        return probe(loss, named)
+
+    trainer.guard.probe = record
+    trainer.train_step()
+    return seen
 
 
 @needs_cuda
-def test_a_trainer_with_graphs_trains_as_one_without(synth_scene):
-    """Five method steps on cuda with the graphs and five without, from the same seed: the same
-    parameters after them, to float32 rounding (the trainer's TV term adds T_sky's gradient to the
-    graphed sky's; the eager ones are the reference)."""
+def test_a_trainer_with_graphs_steps_as_one_without(synth_scene):
+    """The first method step on cuda with the graphs and without, from the same seed: every
+    parameter's gradient agrees to a relative (L2) error of 1e-3. Float32 on the GPU: the
+    rasteriser's and the cubemap lookup's atomic sums and cuDNN's TF32 convolutions reorder and
+    round, so the two are not bit-equal; a graph that dropped or mixed up a gradient would be
+    off by about 1. The float64 test above checks the graphs to 1e-10."""
     cfg = preset("fast").replace(iterations=5, max_side=32)
-    runs = []
+    grads = []
     for graphs in (True, False):
         c = cfg.replace(cuda_graphs=graphs)
         trainer = Trainer(open_scene(synth_scene, c), c, "cuda")
         assert bool(trainer.graphs) == graphs
-        for _ in range(5):
-            trainer.train_step()
-        runs.append(trainer)
-    with_graphs, without = runs
-    for (name, a), b in zip(with_graphs.model.networks.named_parameters(), without.model.networks.parameters()):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=name)
-    for name, p in with_graphs.model.params.items():
-        torch.testing.assert_close(p, without.model.params[name], rtol=1e-4, atol=1e-5, msg=name)
+        grads.append(_first_step_gradients(trainer))
+    with_graphs, without = grads
+    assert sorted(with_graphs) == sorted(without)
+    assert {"means", "sky.implicit", "fine_sky.head.weight", "encoders.head.weight"} <= set(without)
+    errors = {n: float((with_graphs[n] - g).norm() / g.norm().clamp_min(1e-30)) for n, g in without.items()}
+    worst = max(errors, key=errors.get)
+    assert errors[worst] < 1e-3, f"relative L2 error of the gradient of {worst}: {errors[worst]:.3g}; all: {errors}"

@@ -54,19 +54,20 @@ def capture_sky_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Cal
     (no parameter or gradient changes: torch computes them with ``autograd.grad``)."""
     if networks.sky is None:
         return {}
-    device = next(networks.parameters()).device
-    if device.type != "cuda":
-        raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {device}")
+    weight = next(networks.parameters())
+    if weight.device.type != "cuda":
+        raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {weight.device}")
+    like = dict(device=weight.device, dtype=weight.dtype)
     # l_s has a gradient exactly when photo encoders make it (without them it is [1, 0] zeros)
     grad = networks.photo_encoders
-    names, parts, samples = ["sky"], [_Call(networks.sky)], [(torch.zeros(1, networks.sky_embedding_dim, device=device,
-                                                                          requires_grad=grad),)]
+    names, parts = ["sky"], [_Call(networks.sky)]
+    samples = [(torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),)]
     if networks.fine_sky is not None:
         L = networks.sky.size
         names.append("fine_sky")
         parts.append(_Call(networks.fine_sky))
-        samples.append((torch.zeros(1, networks.sky_embedding_dim, device=device, requires_grad=grad),
-                        torch.full((1, 6, 3, L, L), 0.5, device=device, requires_grad=True)))
+        samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),
+                        torch.full((1, 6, 3, L, L), 0.5, **like, requires_grad=True)))
     # one pool for both, captured in the order a step calls them (the sky, then the fine encoder)
     graphed = torch.cuda.make_graphed_callables(tuple(parts), tuple(samples), num_warmup_iters=warmup)
     return dict(zip(names, graphed))
