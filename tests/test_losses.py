@@ -233,6 +233,27 @@ def test_pixel_ray_directions_match_the_inverse_of_a_general_pinhole():
     torch.testing.assert_close(d.reshape(-1, 3), expected, rtol=0, atol=1e-14)
 
 
+def test_unnormalised_rays_point_the_same_way_and_look_the_sky_up_alike():
+    """``unit=False`` (what training hands the cubemap lookup): the unit rays times a positive
+    length per pixel, jittered by the same draws, and the lookup along them the same to float
+    rounding (it reads the direction alone)."""
+    from warpsky.ops.cubemap import cubemap_lookup
+
+    K = _intrinsics(9.0, 3.5, 2.0)
+    R = quat_to_rotation(torch.tensor([[0.3, -0.5, 0.9, 0.2]]))[0]
+    view = torch.eye(4)
+    view[:3, :3] = R
+    for jitter in (False, True):
+        unit, raw = (pixel_ray_directions(view, K, 7, 4, jitter=jitter, generator=torch.Generator().manual_seed(3),
+                                          unit=u) for u in (True, False))
+        length = raw.norm(dim=-1, keepdim=True)
+        assert (length > 0.5).all()
+        torch.testing.assert_close(raw / length, unit, rtol=0, atol=1e-6)
+        cube = torch.rand(6, 3, 8, 8, generator=torch.Generator().manual_seed(4))
+        torch.testing.assert_close(cubemap_lookup(raw.reshape(-1, 3), cube), cubemap_lookup(unit.reshape(-1, 3), cube),
+                                   rtol=0, atol=1e-5)
+
+
 def test_pixel_ray_jitter_stays_in_pixel():
     K = _intrinsics(8.0, 3.0, 2.0)
     d = pixel_ray_directions(torch.eye(4), K, 6, 4, jitter=True, generator=torch.Generator().manual_seed(0))

@@ -63,7 +63,7 @@ def test_appearance_from_columns_reads_only_those_columns_and_their_rays(run):
     m = run.model
     v = first_test_view(run)
     cols = slice(3, v["width"] - 2)
-    rays = pixel_ray_directions(v["viewmat"], v["K"], v["width"], v["height"])[:, cols]
+    rays = pixel_ray_directions(v["viewmat"], v["K"], v["width"], v["height"], unit=False)[:, cols]
     with torch.no_grad():
         got = m.view_appearance(v, columns=cols)
         expected = m.appearance(v["image"][:, cols], v["sky"][:, cols], v["static"][:, cols], rays)

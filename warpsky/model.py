@@ -133,7 +133,8 @@ class Baked:
         elif self.sky is None:
             image = compose_sky(rgb, alpha, self.background.expand_as(rgb))
         else:
-            rays = pixel_ray_directions(viewmat, camera["K"], w, h, jitter=jitter, generator=generator)
+            # unnormalised: the lookup reads the direction alone
+            rays = pixel_ray_directions(viewmat, camera["K"], w, h, jitter=jitter, generator=generator, unit=False)
             behind = cubemap_lookup(rays.reshape(-1, 3).float(), self.sky, validate=False)
             image = compose_sky(rgb, alpha, behind.reshape(rgb.shape))
         return {"image": image, "rgb": rgb, "alpha": alpha, "meta": meta}
@@ -221,7 +222,8 @@ class SplatModel:
             raise ValueError(f"view {view.get('name')!r}: its photo is {view['image'].shape[1]} px wide, the view "
                              f"{view['width']} px; pass the whole view and the columns to read as `columns`")
         seen = {k: view[k][:, columns] for k in ("image", "sky", "static")}
-        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"])[:, columns]
+        # unnormalised: the sky colour match only looks the sky up along them
+        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"], unit=False)[:, columns]
         app = self.appearance(seen["image"], seen["sky"], seen["static"], rays, codes)
         if not (colour_match and self.models_appearance and self.networks.config.building_colour_match):
             return app

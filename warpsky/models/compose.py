@@ -57,8 +57,11 @@ def pixel_ray_directions(
     height: int,
     jitter: bool = False,
     generator: torch.Generator | None = None,
+    unit: bool = True,
 ) -> torch.Tensor:
-    """Unit world-space ray directions [height, width, 3] through every pixel.
+    """Unit world-space ray directions [height, width, 3] through every pixel (with ``unit``
+    off, the same directions unnormalised, 3 ops fewer: for readers of the direction alone,
+    such as :func:`~warpsky.ops.cubemap.cubemap_lookup`, which takes any non-zero length).
 
     ``viewmat`` [4, 4] is world-to-camera (OpenCV camera axes: x right, y down, z forward) and
     ``K`` [3, 3] the pinhole intrinsics, in pixels (upper triangular: focal lengths, skew and
@@ -84,7 +87,7 @@ def pixel_ray_directions(
         rays = torch.addmm(corners @ to_world, offset, to_world[:2]).view(h, w, 3)
     else:
         rays = _pixel_points(w, h, dev, dt, 0.5) @ to_world
-    return torch.nn.functional.normalize(rays, dim=-1)
+    return torch.nn.functional.normalize(rays, dim=-1) if unit else rays
 
 
 @functools.lru_cache(maxsize=32)
