@@ -347,11 +347,11 @@ def test_sky_level_error_pulls_a_collapsed_sky_back_up():
 def test_floored_log_is_log_above_the_floor_and_its_tangent_below():
     """Values and gradients of the floored log against its definition, on both sides of the floor
     and at it (where the gradient is 1 / LEVEL_FLOOR, the log's, not the sum of both branches)."""
-    from warpsky.models import LEVEL_FLOOR, _floored_log
+    from warpsky.ops.sky_match import LEVEL_FLOOR, floored_log
 
     x = torch.tensor([1e-12, 0.3 * LEVEL_FLOOR, LEVEL_FLOOR, 1.001 * LEVEL_FLOOR, 0.02, 0.7, 3.0],
                      dtype=torch.float64, requires_grad=True)
-    y = _floored_log(x)
+    y = floored_log(x)
     (grad,) = torch.autograd.grad(y.sum(), x)
     xd = x.detach()
     want = torch.where(xd >= LEVEL_FLOOR, xd.clamp_min(LEVEL_FLOOR).log(),

@@ -40,6 +40,7 @@ from torch import nn
 
 from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
+from warpsky.ops.sky_match import GAIN_HALF_PIXELS, GAIN_RANGE, LEVEL_FLOOR, match_terms
 
 from .appearance import (AppearanceMLP, affine_colors, bake_residual, dc_colors, init_gaussian_features,
                          positional_encoding)
@@ -49,6 +50,9 @@ from .encoding import encoding_dim
 from .neural_sky import NeuralSky
 
 __all__ = [
+    "GAIN_HALF_PIXELS",
+    "GAIN_RANGE",
+    "LEVEL_FLOOR",
     "Appearance",
     "AppearanceMLP",
     "FineSkyEncoder",
@@ -67,12 +71,6 @@ __all__ = [
     "sky_match",
 ]
 
-#: sky pixels at which the matched gain counts half (fewer: it shrinks towards 1)...
-GAIN_HALF_PIXELS = 64.0
-#: ...and the range it is clamped to.
-GAIN_RANGE = (0.125, 8.0)
-#: mean sky colour below which :func:`sky_level_error`'s log turns linear.
-LEVEL_FLOOR = 1e-4
 #: weight of the building colour fit's pull towards gain 1 and offset 0 (about that of 4
 #: static pixels of mid grey), and the ranges of its gain and offset.
 FIT_RIDGE = 1.0
@@ -90,23 +88,12 @@ def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
     return (both * w).sum(dim=(1, 2)).unflatten(-1, (2, 3)), w.sum(dim=(1, 2))
 
 
-def _trust(n: torch.Tensor) -> torch.Tensor:
-    """How far a photo's n sky pixels [B, 1] are trusted: n / (n + GAIN_HALF_PIXELS), in [0, 1)."""
-    return n / (n + GAIN_HALF_PIXELS)
-
-
 def sky_match(photo: torch.Tensor, predicted: torch.Tensor,
               sky_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(:func:`sky_gain` [B, 3], no gradient; :func:`sky_level_error` [B], differentiable in
-    ``predicted``) from one pass over the pixels (arguments as there). The photo's and
-    predicted's sums stay stacked [B, 2, 3] through the means and logs (one op each, not two)."""
-    sums, n = _sky_sums(photo, predicted, sky_mask)
-    trust = _trust(n)  # [B, 1]
-    photo_sum, predicted_sum = sums.detach().unbind(1)
-    ratio = photo_sum / predicted_sum.clamp_min(1e-6)
-    gain = torch.addcmul(1.0 - trust, trust, ratio).clamp(*GAIN_RANGE)  # 1 + trust (ratio - 1)
-    photo_log, predicted_log = _floored_log(sums / n.clamp_min(1.0)[..., None]).unbind(1)  # [B, 3] each
-    return gain, trust[:, 0] * (photo_log - predicted_log).square().mean(dim=1)
+    ``predicted``) from one pass over the pixels (arguments as there): the sums in torch, the
+    terms from them in one Warp launch each way (:func:`warpsky.ops.sky_match.match_terms`)."""
+    return match_terms(*_sky_sums(photo, predicted, sky_mask))
 
 
 def sky_gain(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torch.Tensor) -> torch.Tensor:
@@ -132,14 +119,6 @@ def sky_level_error(photo: torch.Tensor, predicted: torch.Tensor, sky_mask: torc
     and on the statue it drifted to the sigmoid's saturation (a flat white sky that the gain
     coloured, then black, where the gain's clamp at 8 lost the sky; docs/results.md)."""
     return sky_match(photo, predicted, sky_mask)[1]
-
-
-def _floored_log(x: torch.Tensor) -> torch.Tensor:
-    """log x from LEVEL_FLOOR up, below it the tangent line there (finite, slope 1 / LEVEL_FLOOR):
-    log max(x, LEVEL_FLOOR) - relu(LEVEL_FLOOR - x) / LEVEL_FLOOR, whose gradient is 1 / x from
-    the floor up (at the floor too: the clamp passes it there, the relu does not) and
-    1 / LEVEL_FLOOR below; 5 ops."""
-    return torch.add(x.clamp_min(LEVEL_FLOOR).log(), torch.relu(LEVEL_FLOOR - x), alpha=-1.0 / LEVEL_FLOOR)
 
 
 @torch.no_grad()
