@@ -152,30 +152,3 @@ def cubemap_lookup_kernel(
     top = (1.0 - fx) * texel(cube, f, c, i0, j0) + fx * texel(cube, f, c, i0, j0 + 1)
     bottom = (1.0 - fx) * texel(cube, f, c, i0 + 1, j0) + fx * texel(cube, f, c, i0 + 1, j0 + 1)
     out[p, c] = (1.0 - fy) * top + fy * bottom
-
-
-def launch_cubemap_lookup(directions: wp.array, cube: wp.array, out: wp.array) -> None:
-    """out [P, C] = lookup of cube [6, C, L, L] along directions [P] (wp.vec3), on their device."""
-    wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=[directions, cube], outputs=[out], device=out.device)
-
-
-def launch_cubemap_lookup_adjoint(
-    directions: wp.array,
-    cube: wp.array,
-    out: wp.array,
-    adj_directions: wp.array,
-    adj_cube: wp.array,
-    adj_out: wp.array,
-) -> None:
-    """Accumulate the generated adjoint of :func:`launch_cubemap_lookup`: adj_out [P, C] into
-    adj_directions [P] (wp.vec3) and adj_cube [6, C, L, L] (both zero-initialised by the caller)."""
-    wp.launch(
-        cubemap_lookup_kernel,
-        dim=out.shape,
-        inputs=[directions, cube],
-        outputs=[out],
-        adj_inputs=[adj_directions, adj_cube],
-        adj_outputs=[adj_out],
-        adjoint=True,
-        device=out.device,
-    )

@@ -22,9 +22,9 @@ import torch
 import warp as wp
 
 from warpsky.cube_faces import FACE_BASES, FACE_NAMES, cubemap_directions, face_coords, face_of, face_point, texel_grid
-from warpsky.kernels.cubemap import launch_cubemap_lookup, launch_cubemap_lookup_adjoint
+from warpsky.kernels.cubemap import cubemap_lookup_kernel
 
-from .interop import on_stream, to_warp_array
+from .interop import on_stream, to_warp, warp_device
 
 __all__ = ["FACE_BASES", "FACE_NAMES", "cubemap_directions", "cubemap_lookup", "cubemap_lookup_torch", "face_coords",
            "face_of", "face_point", "pad_cubemap", "padded_rings"]
@@ -160,9 +160,9 @@ class _CubemapLookup(torch.autograd.Function):
         cubemap = cubemap.detach()  # read with its strides: no copy of a permuted view (the sky MLP's output)
         out = torch.empty(directions.shape[0], cubemap.shape[1], dtype=torch.float32, device=cubemap.device)
         if out.numel():
-            wd, wc, wo = _warp_arrays(directions, cubemap, out)
             with on_stream(out.device):
-                launch_cubemap_lookup(wd, wc, wo)
+                wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=_views(directions, cubemap),
+                          outputs=[to_warp(out)], device=warp_device(out.device))
         ctx.save_for_backward(directions, cubemap, out)
         return out
 
@@ -173,19 +173,20 @@ class _CubemapLookup(torch.autograd.Function):
         grad_dirs = torch.zeros_like(directions)
         grad_cube = torch.zeros_like(cubemap)  # in the cubemap's layout where it is dense, else contiguous
         if out.numel():
-            grad_out = grad_out.contiguous()
-            wd, wc, wo = _warp_arrays(directions, cubemap, out)
-            gd, gc, go = _warp_arrays(grad_dirs, grad_cube, grad_out)
+            # the kernel's generated adjoint (straight-line code, warpsky.kernels.cubemap), which
+            # accumulates into the zeroed gradients
             with on_stream(out.device):
-                launch_cubemap_lookup_adjoint(wd, wc, wo, gd, gc, go)
+                wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=_views(directions, cubemap),
+                          outputs=[to_warp(out)], adj_inputs=_views(grad_dirs, grad_cube),
+                          adj_outputs=[to_warp(grad_out)], adjoint=True, device=warp_device(out.device))
         return grad_dirs, grad_cube
 
 
-def _warp_arrays(directions: torch.Tensor, cubemap: torch.Tensor, out: torch.Tensor):
-    """Zero-copy Warp views: directions [P] vec3, cubemap 4-d float (with its strides, which the
-    kernel indexes through; contiguous where Warp cannot view them), out 2-d float."""
-    return (to_warp_array(directions, wp.vec3), to_warp_array(cubemap, wp.float32, strided=True),
-            to_warp_array(out, wp.float32))
+def _views(directions: torch.Tensor, cubemap: torch.Tensor) -> list:
+    """The kernel's Warp views (descriptors, :func:`~warpsky.ops.interop.to_warp`) of directions
+    [P] vec3 and a cubemap [6, C, L, L] with its strides (which the kernel indexes through;
+    contiguous where Warp cannot view them)."""
+    return [to_warp(directions, wp.vec3), to_warp(cubemap, wp.float32, strided=True)]
 
 
 def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor, validate: bool = True) -> torch.Tensor:
