@@ -117,6 +117,25 @@ def test_kernel_gradients_match_twin(device):
     assert rel.max() < 1e-4
 
 
+def test_cubemap_gradient_without_a_directions_gradient(device):
+    """Directions that need no gradient (the training step's sky rays): the cubemap's gradient is
+    the same as with one asked for, twice in a row (the directions' adjoint goes to scratch that
+    is never zeroed, and nothing reads it), and the directions get none."""
+    g = torch.Generator().manual_seed(8)
+    cube = torch.rand(6, 3, 4, 4, generator=g).to(device)
+    d = torch.randn(500, 3, generator=g).to(device)
+    v = torch.randn(500, 3, generator=g).to(device)
+    grads = []
+    for asked in (True, False, False):
+        c, x = cube.clone().requires_grad_(), d.clone().requires_grad_(asked)
+        (cubemap_lookup(x, c) * v).sum().backward()
+        assert (x.grad is not None) == asked
+        grads.append(c.grad)
+    # to float rounding: CUDA's atomic sums over the texels come in any order
+    torch.testing.assert_close(grads[2], grads[1], rtol=0, atol=1e-6)
+    torch.testing.assert_close(grads[1], grads[0], rtol=0, atol=1e-6)
+
+
 def test_kernel_reads_a_permuted_cubemap_with_its_strides(device):
     """A cubemap viewed through a permute (the sky MLP's [6, L, L, 3] output as [6, 3, L, L]) is
     read with its strides, no copy: the same values as its contiguous copy, exactly, and the same

@@ -34,11 +34,14 @@ class _MatchTerms(torch.autograd.Function):
                                                     LEVEL_FLOOR, to_warp(gain), to_warp(level)],
                       device=warp_device(dev))
         ctx.mark_non_differentiable(gain)
+        ctx.set_materialize_grads(False)  # no zeros made for the gain's cotangent, which is never read
         ctx.save_for_backward(sums, n)
         return gain, level
 
     @staticmethod
     def backward(ctx, _v_gain, v_level):
+        if v_level is None:
+            return None, None
         sums, n = ctx.saved_tensors
         v_sums = torch.empty_like(sums)
         with on_stream(sums.device):
