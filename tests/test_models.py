@@ -138,7 +138,7 @@ def test_learned_background_replaces_the_sky():
 def test_masks_only_model_has_no_encoders_and_ignores_the_photo():
     m = small(appearance_model=False)
     names = param_names(m)
-    assert not any(n.startswith(("encoders.", "fine_sky.", "appearance_mlp.")) for n in names)
+    assert not any(n.startswith(("building_encoder.", "sky_encoder.", "fine_sky.", "appearance_mlp.")) for n in names)
     assert any(n.startswith("sky.") for n in names) and m.feature_dim == 0
     photo, sky, static = inputs(b=2)
     a, b = m(photo, sky, static), m(torch.rand_like(photo), sky, static)
@@ -453,91 +453,3 @@ def test_colour_fit_recovers_the_colour_map_on_the_static_pixels_only():
     torch.testing.assert_close(none[1], torch.zeros(1, 3))
     steep = colour_fit(photo * 10, rgb * 0 + 0.5 * alpha, alpha, behind, static)[0]
     assert (steep <= FIT_GAIN_RANGE[1]).all() and (steep >= FIT_GAIN_RANGE[0]).all()
-
-
-def _two_encoders(seed: int = 0):
-    """The building and the sky PhotoEncoder of SMALL, made in that order from ``seed``."""
-    from warpsky.models.encoders import PhotoEncoder
-
-    torch.manual_seed(seed)
-    return [PhotoEncoder(SMALL.embedding_dim, SMALL.encoder_input_size, SMALL.encoder_channels) for _ in range(2)]
-
-
-def test_encoder_pair_computes_two_photo_encoders():
-    """The grouped pair equals the sky and the building PhotoEncoder it was initialised as (the same
-    seed gives the same weights, and the same draws after them): embeddings and every weight's
-    gradient, in float64 to 1e-12."""
-    from warpsky.models.encoders import PhotoEncoderPair, pack_encoders
-
-    building, sky = _two_encoders()
-    after_two = torch.rand(4)
-    torch.manual_seed(0)
-    pair = PhotoEncoderPair(SMALL.embedding_dim, SMALL.encoder_input_size, SMALL.encoder_channels)
-    assert torch.equal(torch.rand(4), after_two)
-    for m in (building, sky, pair):
-        m.double()
-    photo, sky_mask, static_mask = (t.double() for t in inputs(b=2))
-    l_s, l_b = pair(photo, torch.cat([sky_mask, static_mask], dim=1))
-    ref_s, ref_b = sky(photo, sky_mask), building(photo, static_mask)
-    torch.testing.assert_close(l_s, ref_s, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(l_b, ref_b, rtol=1e-12, atol=1e-12)
-    w = torch.randn(2, 2, SMALL.embedding_dim, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
-    ((l_s * w[0]).sum() + (l_b * w[1]).sum()).backward()
-    ((ref_s * w[0]).sum() + (ref_b * w[1]).sum()).backward()
-    grads = pack_encoders({n: p.grad for n, p in sky.named_parameters()}, {n: p.grad for n, p in building.named_parameters()})
-    assert sorted(grads) == sorted(n for n, _ in pair.named_parameters())
-    for name, p in pair.named_parameters():
-        torch.testing.assert_close(p.grad, grads[name], rtol=1e-12, atol=1e-12, msg=name)
-
-
-def test_networks_saved_with_two_encoders_load_as_the_pair():
-    """A state with ``building_encoder.*`` and ``sky_encoder.*`` (the layout before the pair) loads
-    into the model, whose encoders then give those two encoders' embeddings."""
-    building, sky = _two_encoders(seed=5)
-    m = small()
-    state = {k: v for k, v in m.state_dict().items() if not k.startswith("encoders.")}
-    state.update({f"building_encoder.{k}": v for k, v in building.state_dict().items()})
-    state.update({f"sky_encoder.{k}": v for k, v in sky.state_dict().items()})
-    m.load_state_dict(state)
-    photo, sky_mask, static_mask = inputs()
-    l_s, l_b = m.encode(photo, sky_mask, static_mask)
-    torch.testing.assert_close(l_s, sky(photo, sky_mask), rtol=1e-6, atol=1e-6)
-    torch.testing.assert_close(l_b, building(photo, static_mask), rtol=1e-6, atol=1e-6)
-    assert "building_encoder.head.weight" in state  # the caller's dict is left as it was
-
-
-def test_adam_moments_of_two_encoders_pack_as_the_pair():
-    """An Adam state of the layout before the pair (building encoder, sky encoder, then the rest of
-    the first group; one more group) becomes the state that an Adam over the pair's layout reaches
-    after the same steps on the same gradients."""
-    from warpsky.models.encoders import pack_encoders
-    from warpsky.train.loop import pack_legacy_encoder_moments
-
-    building, sky = _two_encoders()
-    m = small()
-    m.encoders.load_state_dict(pack_encoders(sky.state_dict(), building.state_dict()))
-    rest = [p for n, p in m.named_parameters() if not n.startswith("encoders.") and n != "sky.implicit"]
-    new = torch.optim.Adam([{"params": list(m.encoders.parameters()) + rest}, {"params": [m.sky.implicit]}], lr=0.1)
-    old_params = list(building.parameters()) + list(sky.parameters()) + rest
-    old = torch.optim.Adam([{"params": old_params}, {"params": [m.sky.implicit]}], lr=0.1)
-    g = torch.Generator().manual_seed(4)
-    for _ in range(2):
-        grads = {id(p): torch.randn(p.shape, generator=g) for p in old_params + [m.sky.implicit]}
-        for p in old_params + [m.sky.implicit]:
-            p.grad = grads[id(p)].clone()
-        old.step()
-        packed = pack_encoders({n: p.grad for n, p in sky.named_parameters()},
-                               {n: p.grad for n, p in building.named_parameters()})
-        for n, p in m.encoders.named_parameters():
-            p.grad = packed[n].clone()
-        new.step()
-    converted = pack_legacy_encoder_moments(old.state_dict(), m, len(new.param_groups[0]["params"]))
-    expected = new.state_dict()
-    assert [g["params"] for g in converted["param_groups"]] == [g["params"] for g in expected["param_groups"]]
-    assert sorted(converted["state"]) == sorted(expected["state"])
-    for i, st in expected["state"].items():
-        for key in ("step", "exp_avg", "exp_avg_sq"):
-            torch.testing.assert_close(converted["state"][i][key], st[key], rtol=1e-6, atol=1e-7, msg=f"{i} {key}")
-    # a state of the current layout comes back as it is
-    assert pack_legacy_encoder_moments(expected, m, len(new.param_groups[0]["params"])) is expected
-

@@ -45,7 +45,7 @@ from warpsky.ops.sky_match import GAIN_HALF_PIXELS, GAIN_RANGE, LEVEL_FLOOR, mat
 from .appearance import (AppearanceMLP, affine_colors, bake_residual, dc_colors, init_gaussian_features,
                          positional_encoding)
 from .compose import LearnedBackground, compose_sky, pixel_ray_directions
-from .encoders import FineSkyEncoder, PhotoEncoder, PhotoEncoderPair, pack_encoders
+from .encoders import FineSkyEncoder, PhotoEncoder
 from .encoding import encoding_dim
 from .neural_sky import NeuralSky
 
@@ -59,7 +59,6 @@ __all__ = [
     "LearnedBackground",
     "NeuralSky",
     "PhotoEncoder",
-    "PhotoEncoderPair",
     "SkyAwareModel",
     "compose_sky",
     "init_gaussian_features",
@@ -183,9 +182,11 @@ class SkyAwareModel(nn.Module):
         self.photo_encoders = cfg.appearance_model
         #: dimension of l_s: 0 without photo encoders (the neural sky is then one static sky)
         self.sky_embedding_dim = E if cfg.appearance_model else 0
-        #: the sky and building photo encoders, as one grouped network (None without them)
-        self.encoders = (PhotoEncoderPair(E, cfg.encoder_input_size, cfg.encoder_channels)
-                         if cfg.appearance_model else None)
+        if cfg.appearance_model:
+            self.building_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+            self.sky_encoder = PhotoEncoder(E, cfg.encoder_input_size, cfg.encoder_channels)
+        else:
+            self.building_encoder = self.sky_encoder = None
         self.sky = (
             NeuralSky(self.sky_embedding_dim, cfg.cubemap_channels, cfg.cubemap_size, cfg.sky_hidden, cfg.implicit_cubemap,
                       cfg.direction_freqs)
@@ -235,17 +236,7 @@ class SkyAwareModel(nn.Module):
                 raise ValueError(f"{name} must be {mask_shape}, got {tuple(m.shape)}")
         if not self.photo_encoders:
             return photo.new_zeros(photo.shape[0], 0), None
-        return self.encoders(photo, torch.cat([sky_mask, static_mask], dim=1).to(photo.dtype))
-
-    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args, **kwargs) -> None:
-        """Networks saved before the encoder pair (two PhotoEncoders, ``building_encoder.*`` and
-        ``sky_encoder.*``) load as the pair (:func:`~warpsky.models.encoders.pack_encoders`)."""
-        old = {part: {k[len(prefix) + len(part) + 1:]: state_dict.pop(k) for k in list(state_dict)
-                      if k.startswith(f"{prefix}{part}.")} for part in ("sky_encoder", "building_encoder")}
-        if old["sky_encoder"] or old["building_encoder"]:
-            packed = pack_encoders(old["sky_encoder"], old["building_encoder"])
-            state_dict.update({f"{prefix}encoders.{k}": v for k, v in packed.items()})
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        return self.sky_encoder(photo, sky_mask.to(photo.dtype)), self.building_encoder(photo, static_mask.to(photo.dtype))
 
     def appearance_from(self, l_s: torch.Tensor, l_b: torch.Tensor | None,
                         sky_cubemap: torch.Tensor | None = None, sky_gain: torch.Tensor | None = None) -> Appearance:

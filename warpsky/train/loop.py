@@ -42,7 +42,6 @@ from warpsky.losses import sky_aware_loss
 from warpsky.metrics import psnr_tensor
 from warpsky.model import SplatModel, scene_near_plane, training_extent
 from warpsky.models import SkyAwareModel
-from warpsky.models.encoders import encoder_parameter_names, pack_encoders
 from warpsky.strategy import DefaultStrategy
 
 from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers
@@ -351,7 +350,6 @@ class Trainer:
             groups = self.model_optimizer.state_dict()["param_groups"]
             if len(saved["param_groups"]) == len(groups) - 1:  # from before the learned background: fresh moments
                 saved = {**saved, "param_groups": [*saved["param_groups"], groups[-1]]}
-            saved = pack_legacy_encoder_moments(saved, self.model.networks, len(groups[0]["params"]))
             self.model_optimizer.load_state_dict(saved)
         if self.poses is not None and state.get("poses") is not None:  # else (older runs): the scene's poses
             with torch.no_grad():
@@ -369,40 +367,3 @@ class Trainer:
             self.generator.manual_seed(self.cfg.train.seed + 1 + self.step)
         torch.set_rng_state(state["rng"]["torch"].cpu())
         self.guard.load_state_dict(state["guard"])
-
-
-def pack_legacy_encoder_moments(saved: dict, networks: SkyAwareModel, first_group_size: int) -> dict:
-    """A networks' Adam state (``Optimizer.state_dict()``) saved before the photo encoders were one
-    :class:`~warpsky.models.PhotoEncoderPair`, for the networks' optimiser now, whose first group
-    holds ``first_group_size`` parameters. Such a state's first group lists the building encoder's
-    parameters, then the sky encoder's (PhotoEncoder's order each), then the others; here the two
-    encoders' moments become the pair's (:func:`~warpsky.models.encoders.pack_encoders`), listed
-    first, and every index is renumbered. A state of
-    the current layout comes back as it is."""
-    if networks.encoders is None:
-        return saved
-    names = encoder_parameter_names(len(networks.config.encoder_channels))
-    k, first = len(names), saved["param_groups"][0]["params"]
-    if len(first) != first_group_size + k:
-        return saved
-    old_state = saved["state"]
-    building, sky = first[:k], first[k: 2 * k]
-    pair_states: list[dict | None] = [None] * k
-    if all(i in old_state for i in building + sky):
-        packed = {key: pack_encoders({n: old_state[i][key] for n, i in zip(names, sky)},
-                                     {n: old_state[i][key] for n, i in zip(names, building)})
-                  for key in ("exp_avg", "exp_avg_sq")}
-        step = old_state[building[0]]["step"]
-        pair_states = [{"step": step, "exp_avg": packed["exp_avg"][n], "exp_avg_sq": packed["exp_avg_sq"][n]}
-                       for n in names]
-    # each group's entries as (state or None), the pair's first in the first group
-    entries = [pair_states + [old_state.get(i) for i in first[2 * k:]]]
-    entries += [[old_state.get(i) for i in g["params"]] for g in saved["param_groups"][1:]]
-    state, groups, index = {}, [], 0
-    for group, listed in zip(saved["param_groups"], entries):
-        ids = list(range(index, index + len(listed)))
-        state.update({i: st for i, st in zip(ids, listed) if st is not None})
-        groups.append({**group, "params": ids})
-        index += len(listed)
-    return {"state": state, "param_groups": groups}
-
