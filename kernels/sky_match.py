@@ -10,9 +10,9 @@ there below (log floor - (floor - x) / floor):
 
 and the backward gives d level / d Q_c = -(2 t / 3) (flog(p_c) - flog(q_c)) / (max(q_c, floor)
 max(n, 1)) times the level's cotangent (flog'(x) = 1 / max(x, floor), the log's at the floor
-too), d level / d P_c the same with p_c and the opposite sign, and none for n (a count). Both written by hand and checked
-against the float64 torch twin (``warpsky.ops.sky_match.match_terms_torch``) and finite
-differences (tests/test_sky_match.py).
+too), d level / d P_c the same with p_c and the opposite sign, and none for n (a count). Both
+written by hand and checked against the float64 torch twin
+(``warpsky.ops.sky_match.match_terms_torch``) and finite differences (tests/test_sky_match.py).
 """
 
 from __future__ import annotations

@@ -127,7 +127,8 @@ def test_a_trainer_with_graphs_steps_as_one_without(synth_scene):
         grads.append(_first_step_gradients(trainer))
     with_graphs, without = grads
     assert sorted(with_graphs) == sorted(without)
-    assert {"means", "sky.implicit", "fine_sky.head.weight", "building_encoder.head.weight", "sky_encoder.head.weight"} <= set(without)
+    assert {"means", "sky.implicit", "fine_sky.head.weight", "building_encoder.head.weight",
+            "sky_encoder.head.weight"} <= set(without)
     errors = {n: float((with_graphs[n] - g).norm() / g.norm().clamp_min(1e-30)) for n, g in without.items()}
     worst = max(errors, key=errors.get)
     assert errors[worst] < 1e-3, f"relative L2 error of the gradient of {worst}: {errors[worst]:.3g}; all: {errors}"

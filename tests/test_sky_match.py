@@ -13,7 +13,8 @@ from warpsky.ops.sky_match import GAIN_HALF_PIXELS, GAIN_RANGE, LEVEL_FLOOR, mat
 def cases() -> tuple[torch.Tensor, torch.Tensor]:
     """Sums [7, 2, 3] and counts [7, 1] (float64) of seven images: an ordinary sky, no sky pixels,
     one pixel, a sky far darker than the photo (the gain clamped at its top), far brighter (at its
-    bottom: it needs a trust over 7/8, over 448 pixels), means below the floor on one side and on both, and a photo channel of 0."""
+    bottom: it needs a trust over 7/8, over 448 pixels), means below the floor on one side and on
+    both, and a photo channel of 0."""
     g = torch.Generator().manual_seed(0)
     n = torch.tensor([[500.0], [0.0], [1.0], [300.0], [3000.0], [200.0], [40.0]], dtype=torch.float64)
     means = torch.rand(7, 2, 3, generator=g, dtype=torch.float64) * 0.8 + 0.1

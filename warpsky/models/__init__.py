@@ -298,10 +298,13 @@ class SkyAwareModel(nn.Module):
         if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
             raise ValueError(f"sky_rays must be [B, H, W, 3] of the photo, got {tuple(sky_rays.shape)}")
         raw = self._part("sky")(l_s)
-        # [B, H, W, 3]; of one image views (squeeze: no select's fill in the backward), not a stack of one (a copy)
+        # [B, H, W, 3]; of one image through views (squeeze: no select's fill in the backward),
+        # not a stack of one (a copy)
         one = raw.shape[0] == 1
-        cubes, rays = ((raw.squeeze(0).float(),), (sky_rays.squeeze(0),)) if one else (raw.float().unbind(0), sky_rays.unbind(0))
-        looked = [cubemap_lookup(r.reshape(-1, 3).float(), c, validate=False).reshape(r.shape) for r, c in zip(rays, cubes)]
+        cubes = (raw.squeeze(0),) if one else raw.unbind(0)
+        rays = (sky_rays.squeeze(0),) if one else sky_rays.unbind(0)
+        looked = [cubemap_lookup(r.reshape(-1, 3).float(), c.float(), validate=False).reshape(r.shape)
+                  for r, c in zip(rays, cubes)]
         predicted = looked[0][None] if one else torch.stack(looked)
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
         return self._compose(l_s, l_b, raw, gain, level)
