@@ -72,8 +72,10 @@ from bench_raster import machine_line  # noqa: E402
 from op_count import count_ops  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-#: "method-eager": the method without its CUDA graphs (TrainConfig.cuda_graphs off), to compare in one run
-RUNS = ("gsplat", "baseline", "method", "method-eager")
+#: the runs by default; "method-eager" is the method without its CUDA graphs
+#: (TrainConfig.cuda_graphs off), to compare with it in one run
+DEFAULT_RUNS = ("gsplat", "baseline", "method")
+RUNS = (*DEFAULT_RUNS, "method-eager")
 
 
 class StageClock:
@@ -454,7 +456,7 @@ def main() -> None:
                     help="time nothing: count the torch ops and Warp launches of N steps per warpsky function")
     ap.add_argument("--count-at", type=int, metavar="S", help="--count-ops: count steps S, S+1, ... (default 2)")
     ap.add_argument("--eval", action="store_true", help="score each run on the scene's test photos at the end")
-    ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS[:3]))
+    ap.add_argument("--runs", nargs="+", choices=RUNS, default=list(DEFAULT_RUNS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md")
     ap.add_argument("--no-append", action="store_true", help="print only")

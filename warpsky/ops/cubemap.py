@@ -177,7 +177,7 @@ class _CubemapLookup(torch.autograd.Function):
         grad_cube = torch.zeros_like(cubemap)  # in the cubemap's layout where it is dense, else contiguous
         if out.numel():
             # the kernel's generated adjoint (straight-line code, warpsky.kernels.cubemap), which
-            # accumulates into the zeroed gradients
+            # accumulates into grad_cube and grad_dirs (zeroed, or the unread scratch)
             with on_stream(out.device):
                 wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=_views(directions, cubemap),
                           outputs=[to_warp(out)], adj_inputs=_views(grad_dirs, grad_cube),

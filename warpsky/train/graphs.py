@@ -5,8 +5,8 @@ ms of kernels (docs/benchmarks.md). Two of its parts take inputs of one size at 
 the neural sky (l_s [1, E] -> C_sky [1, 6, 3, L, L]) and the fine sky encoder ((l_s [1, E],
 C_sky) -> l_sf [1, E + code]). :func:`capture_sky_parts` captures each once, forward and
 backward, with torch's :func:`torch.cuda.make_graphed_callables`; a step then replays one graph
-where eager PyTorch launched each of their ops (about 45 of the step's compute ops: the
-matrix products, activations, convolutions and their backward).
+where eager PyTorch launched each of their ops (about 57 of the step's compute ops: the
+matrix products, activations, convolutions and their backward; docs/benchmarks.md).
 
 What keeps a replay right (tests/test_graphs.py checks values and gradients against the eager
 modules on CUDA, over optimiser steps):
