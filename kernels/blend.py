@@ -216,68 +216,12 @@ CORE_GRADS = 9
 FULL_GRADS = 12
 
 
-@wp.struct
-class PixelBehind:
-    """One pixel's state as the backward walks its list back to front: ``t`` the transmittance
-    in front of the Gaussian reached, ``rgb`` and ``depth`` the sums over the Gaussians behind it
-    of w_j c_j and w_j z_j."""
-
-    t: float
-    rgb: wp.vec3
-    depth: float
-
-
 @functools.cache
-def blend_backward(full: bool, block: int):
-    """The backward kernel for CUDA blocks of ``block`` threads and its packed gradient type
-    (see CORE_GRADS/FULL_GRADS): ``full`` also carries the depth output's gradient and the
-    absgrad sums; without it (depth unused, no absgrad) the kernel neither reads depths nor
-    reduces those three values."""
+def blend_backward(full: bool):
+    """The backward kernel and its packed gradient type (see CORE_GRADS/FULL_GRADS): ``full``
+    also carries the depth output's gradient and the absgrad sums; without it (depth unused,
+    no absgrad) the kernel neither reads depths nor reduces those three values."""
     grad_vec = wp.types.vector(length=FULL_GRADS if full else CORE_GRADS, dtype=float)
-
-    @wp.func
-    def gaussian_grads(s: PixelBehind, d: Any, mean: wp.vec2, conic: wp.vec3, opacity: float,
-                       color: wp.vec3, z: float, px: float, py: float, g_rgb: wp.vec3, g_alpha: float,
-                       g_depth: float, t_final: float):
-        """One Gaussian's gradients at pixel centre (px, py) into ``d`` (zeros in, packed as
-        ``grad_vec``), given the pixel's cotangents ``g_*``, its final transmittance and the
-        state ``s`` behind the Gaussian; returns (d, the state in front of it). A Gaussian the
-        forward skipped leaves both as they were."""
-        sg = gaussian_sigma(mean, conic, px, py)
-        gauss = wp.exp(-sg[0])
-        raw = opacity * gauss
-        alpha = wp.min(ALPHA_MAX, raw)
-        out = s
-        if sg[0] >= 0.0 and alpha >= ALPHA_MIN:
-            one_minus = 1.0 - alpha
-            out.t = s.t / one_minus  # transmittance in front of the Gaussian
-            w = alpha * out.t
-            v_a = wp.dot(g_rgb, out.t * color - s.rgb / one_minus) + g_alpha * t_final / one_minus
-            out.rgb = s.rgb + w * color
-            if wp.static(full):
-                v_a += g_depth * (out.t * z - s.depth / one_minus)
-                out.depth = s.depth + w * z
-                d[9] = w * g_depth
-            v_c = w * g_rgb
-            d[5] = v_c[0]
-            d[6] = v_c[1]
-            d[7] = v_c[2]
-            if raw <= ALPHA_MAX:
-                v_sigma = -alpha * v_a
-                dx = sg[1]
-                dy = sg[2]
-                v_mx = v_sigma * (conic[0] * dx + conic[1] * dy)
-                v_my = v_sigma * (conic[1] * dx + conic[2] * dy)
-                d[0] = v_mx
-                d[1] = v_my
-                d[2] = v_sigma * 0.5 * dx * dx
-                d[3] = v_sigma * dx * dy
-                d[4] = v_sigma * 0.5 * dy * dy
-                d[8] = gauss * v_a
-                if wp.static(full):
-                    d[10] = wp.abs(v_mx)
-                    d[11] = wp.abs(v_my)
-        return d, out
 
     @wp.kernel(module="unique")
     def blend_backward_kernel(
@@ -286,6 +230,7 @@ def blend_backward(full: bool, block: int):
         colors: wp.array(dtype=wp.vec3),
         depths: wp.array(dtype=float),
         forward: BlendOutputs,
+        block: int,
         v_rgb: wp.array(dtype=wp.vec3),
         v_alpha: wp.array(dtype=float),
         v_depth: wp.array(dtype=float),
@@ -302,14 +247,11 @@ def blend_backward(full: bool, block: int):
         Launch with ``wp.launch_tiled(dim=[num_pixels_padded // block], block_dim=block)`` where
         ``block`` divides ``tile_size^2``, so that a block is part of one tile (the reduction
         spares the atomics on Gaussians that many pixels share), or is 1 (one pixel per block,
-        no reduction: the CPU's choice). All threads of a block walk the tile's list together,
-        back to front from the block's deepest last index, in batches of ``block`` Gaussians
-        whose ids, means, conics, opacities, colours (and depths) the block first gathers into
-        shared memory (one element per thread), so every thread reaches each cooperative load
-        and reduction and a pixel's loop reads no global memory.
+        no reduction: the CPU's choice). All threads of a block walk the tile's list together
+        from the block's deepest last index, so every thread reaches each cooperative reduction.
         """
         blk, lane = wp.tid()
-        pix = pixel_of(blk * wp.static(block) + lane, tiles.grid)
+        pix = pixel_of(blk * block + lane, tiles.grid)
         inside = in_image(pix, tiles.grid)
         last = int(-1)
         t_final = float(1.0)
@@ -328,37 +270,53 @@ def blend_backward(full: bool, block: int):
         start = tiles.ranges[pix[2], 0]
         px = float(pix[0]) + 0.5
         py = float(pix[1]) + 0.5
-        # the gathers take arrays, not struct fields
-        gauss_ids = tiles.gauss_ids
-        means2d = gaussians.means2d
-        conics = gaussians.conics
-        opacities = gaussians.opacities
 
-        s = PixelBehind()
-        s.t = t_final
-        s.rgb = wp.vec3(0.0, 0.0, 0.0)
-        s.depth = 0.0
-        for batch in range((block_last - start + wp.static(block)) // wp.static(block)):
-            top = block_last - batch * wp.static(block)  # this batch's deepest index, then up to base
-            base = wp.max(start, top - wp.static(block) + 1)
-            ids = wp.tile_load(gauss_ids, shape=(wp.static(block),), offset=(base,), storage="shared")
-            s_means = wp.tile_load_indexed(means2d, indices=ids, shape=(wp.static(block),), storage="shared")
-            s_conics = wp.tile_load_indexed(conics, indices=ids, shape=(wp.static(block),), storage="shared")
-            s_opac = wp.tile_load_indexed(opacities, indices=ids, shape=(wp.static(block),), storage="shared")
-            s_colors = wp.tile_load_indexed(colors, indices=ids, shape=(wp.static(block),), storage="shared")
-            if wp.static(full):
-                s_depths = wp.tile_load_indexed(depths, indices=ids, shape=(wp.static(block),), storage="shared")
-            for step in range(top - base + 1):
-                j = top - base - step
-                d = grad_vec()
-                if base + j <= last:
-                    z = float(0.0)
+        t = t_final
+        behind_rgb = wp.vec3(0.0, 0.0, 0.0)  # sum over later Gaussians j of w_j c_j
+        behind_depth = float(0.0)
+        for step in range(block_last - start + 1):
+            k = block_last - step
+            g = tiles.gauss_ids[k]
+            d = grad_vec()
+            if k <= last:
+                cn = gaussians.conics[g]
+                s = gaussian_sigma(gaussians.means2d[g], cn, px, py)
+                gauss = wp.exp(-s[0])
+                raw = gaussians.opacities[g] * gauss
+                alpha = wp.min(ALPHA_MAX, raw)
+                if s[0] >= 0.0 and alpha >= ALPHA_MIN:
+                    one_minus = 1.0 - alpha
+                    t = t / one_minus  # transmittance in front of Gaussian g
+                    w = alpha * t
+                    c = colors[g]
+                    v_a = wp.dot(g_rgb, t * c - behind_rgb / one_minus) + g_alpha * t_final / one_minus
+                    behind_rgb = behind_rgb + w * c
                     if wp.static(full):
-                        z = s_depths[j]
-                    d, s = gaussian_grads(s, d, s_means[j], s_conics[j], s_opac[j], s_colors[j], z,
-                                          px, py, g_rgb, g_alpha, g_depth, t_final)
-                total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
-                if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
-                    wp.atomic_add(grads, ids[j], total)
+                        z = depths[g]
+                        v_a += g_depth * (t * z - behind_depth / one_minus)
+                        behind_depth = behind_depth + w * z
+                        d[9] = w * g_depth
+                    v_c = w * g_rgb
+                    d[5] = v_c[0]
+                    d[6] = v_c[1]
+                    d[7] = v_c[2]
+                    if raw <= ALPHA_MAX:
+                        v_sigma = -alpha * v_a
+                        dx = s[1]
+                        dy = s[2]
+                        v_mx = v_sigma * (cn[0] * dx + cn[1] * dy)
+                        v_my = v_sigma * (cn[1] * dx + cn[2] * dy)
+                        d[0] = v_mx
+                        d[1] = v_my
+                        d[2] = v_sigma * 0.5 * dx * dx
+                        d[3] = v_sigma * dx * dy
+                        d[4] = v_sigma * 0.5 * dy * dy
+                        d[8] = gauss * v_a
+                        if wp.static(full):
+                            d[10] = wp.abs(v_mx)
+                            d[11] = wp.abs(v_my)
+            total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
+            if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
+                wp.atomic_add(grads, g, total)
 
     return blend_backward_kernel, grad_vec

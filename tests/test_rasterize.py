@@ -132,10 +132,10 @@ def test_block_reduction_matches_reference(device, cpu_blocks, tile_size, n, spr
 
 @pytest.mark.parametrize("opacity,with_depth", [(0.9, True), (0.02, True), (0.02, False)])
 def test_block_backward_over_several_batches(device, cpu_blocks, opacity, with_depth):
-    """The CUDA backward stages a tile's list in batches of a block's size, back to front from
-    the block's deepest last index: lists several batches long, on saturated pixels (each
-    starting at its own last index, inside a batch) and on sparse ones (every Gaussian of the
-    list reached), against the reference."""
+    """The CUDA backward's blocks walk their tile's list together, back to front from the
+    block's deepest last index: lists several times a block long, on saturated pixels (each
+    starting at its own last index) and on sparse ones (every Gaussian of the list reached),
+    against the reference."""
     from warpsky.ops import bin_gaussians
     from warpsky.ops.blend import BACKWARD_BLOCK_MAX
 
@@ -146,7 +146,7 @@ def test_block_backward_over_several_batches(device, cpu_blocks, opacity, with_d
     bins = bin_gaussians(*(meta[k].detach() for k in ("means2d", "conics")), scene.opacities.float(), meta["radii"],
                          meta["depths"].detach(), scene.width, scene.height, 8)
     lengths = bins.ranges[:, 1] - bins.ranges[:, 0]
-    assert int(lengths.max()) > 3 * BACKWARD_BLOCK_MAX, "some tile's list should span several batches"
+    assert int(lengths.max()) > 3 * BACKWARD_BLOCK_MAX, "some tile's list should be several blocks long"
     if opacity > 0.5:
         assert float(out_r[1].max()) > 0.999, "some pixels should stop early"
     assert_forward_close(out_w, out_r)

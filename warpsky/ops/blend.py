@@ -51,17 +51,17 @@ class _BlendTiles(torch.autograd.Function):
         n_pix = bins.width * bins.height
         # the depth output's gradient and absgrad only when asked for (kernels.blend.FULL_GRADS)
         full = v_depth is not None or ctx.grad_sink is not None
+        kernel, grad_vec = blend_backward(full)
         packed = torch.zeros(means2d.shape[0], FULL_GRADS if full else CORE_GRADS, device=dev)
         if bins.num_intersections and (v_rgb is not None or v_alpha is not None or v_depth is not None):
             block = _reduction_block(dev, bins.tile_size ** 2)
-            kernel, grad_vec = blend_backward(full, block)
             # the core kernel never reads v_depth: an empty array, not zeros
             cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev),
                    _cotangent(v_depth, n_pix, None, dev) if full else torch.empty(0, device=dev)]
             with on_stream(dev):
                 wp.launch_tiled(
                     kernel, dim=[bins.num_pixels_padded // block],
-                    inputs=[*ctx.shared, ctx.outputs, to_warp(cot[0], wp.vec3), to_warp(cot[1]),
+                    inputs=[*ctx.shared, ctx.outputs, block, to_warp(cot[0], wp.vec3), to_warp(cot[1]),
                             to_warp(cot[2]), to_warp(packed, grad_vec)],
                     device=warp_device(dev), block_dim=block,
                 )
