@@ -216,12 +216,44 @@ CORE_GRADS = 9
 FULL_GRADS = 12
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+const unsigned lanes = width == 32 ? 0xffffffffu : (1u << width) - 1u;
+for (int offset = width / 2; offset > 0; offset /= 2)
+    x += __shfl_xor_sync(lanes, x, offset, width);
+#endif
+return x;
+""")
+def warp_sum(x: float, width: int) -> float:
+    """The sum of ``x`` over the ``width`` threads of a CUDA block of one warp or less (a power
+    of two up to 32; every thread of the block calls it together), in every thread, by register
+    shuffles: no shared memory, no barrier. On the CPU, ``x`` itself (a block of one thread)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __any_sync(width == 32 ? 0xffffffffu : (1u << width) - 1u, p);
+#else
+return p;
+#endif
+""")
+def warp_any(p: int, width: int) -> int:
+    """Nonzero in every thread when ``p`` is nonzero in any of the ``width`` threads of a CUDA
+    block of one warp or less (called by all of them together); on the CPU, ``p``."""
+    ...
+
+
 @functools.cache
-def blend_backward(full: bool):
+def blend_backward(full: bool, shuffles: bool):
     """The backward kernel and its packed gradient type (see CORE_GRADS/FULL_GRADS): ``full``
     also carries the depth output's gradient and the absgrad sums; without it (depth unused,
-    no absgrad) the kernel neither reads depths nor reduces those three values."""
-    grad_vec = wp.types.vector(length=FULL_GRADS if full else CORE_GRADS, dtype=float)
+    no absgrad) the kernel neither reads depths nor reduces those three values. ``shuffles``:
+    sum a block's gradients with :func:`warp_sum` and skip the Gaussians no pixel of the block
+    takes with :func:`warp_any` (CUDA blocks of one warp or less, a power of two); else with
+    Warp's tile reduction (any block size, and the CPU's blocks)."""
+    width = FULL_GRADS if full else CORE_GRADS
+    grad_vec = wp.types.vector(length=width, dtype=float)
 
     @wp.kernel(module="unique")
     def blend_backward_kernel(
@@ -278,6 +310,7 @@ def blend_backward(full: bool):
             k = block_last - step
             g = tiles.gauss_ids[k]
             d = grad_vec()
+            takes = int(0)  # whether this pixel blended Gaussian g
             if k <= last:
                 cn = gaussians.conics[g]
                 s = gaussian_sigma(gaussians.means2d[g], cn, px, py)
@@ -285,6 +318,7 @@ def blend_backward(full: bool):
                 raw = gaussians.opacities[g] * gauss
                 alpha = wp.min(ALPHA_MAX, raw)
                 if s[0] >= 0.0 and alpha >= ALPHA_MIN:
+                    takes = 1
                     one_minus = 1.0 - alpha
                     t = t / one_minus  # transmittance in front of Gaussian g
                     w = alpha * t
@@ -315,8 +349,15 @@ def blend_backward(full: bool):
                         if wp.static(full):
                             d[10] = wp.abs(v_mx)
                             d[11] = wp.abs(v_my)
-            total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
-            if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
-                wp.atomic_add(grads, g, total)
+            if wp.static(shuffles):
+                if warp_any(takes, block) != 0:  # else no pixel of the block took g: nothing to add
+                    for i in range(wp.static(width)):
+                        d[i] = warp_sum(d[i], block)
+                    if lane == 0:
+                        wp.atomic_add(grads, g, d)
+            else:
+                total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
+                if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed
+                    wp.atomic_add(grads, g, total)
 
     return blend_backward_kernel, grad_vec

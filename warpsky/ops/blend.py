@@ -51,10 +51,10 @@ class _BlendTiles(torch.autograd.Function):
         n_pix = bins.width * bins.height
         # the depth output's gradient and absgrad only when asked for (kernels.blend.FULL_GRADS)
         full = v_depth is not None or ctx.grad_sink is not None
-        kernel, grad_vec = blend_backward(full)
         packed = torch.zeros(means2d.shape[0], FULL_GRADS if full else CORE_GRADS, device=dev)
         if bins.num_intersections and (v_rgb is not None or v_alpha is not None or v_depth is not None):
             block = _reduction_block(dev, bins.tile_size ** 2)
+            kernel, grad_vec = blend_backward(full, _shuffles(dev, block))
             # the core kernel never reads v_depth: an empty array, not zeros
             cot = [_cotangent(v_rgb, n_pix, 3, dev), _cotangent(v_alpha, n_pix, None, dev),
                    _cotangent(v_depth, n_pix, None, dev) if full else torch.empty(0, device=dev)]
@@ -99,6 +99,13 @@ def _reduction_block(dev: torch.device, per_tile: int) -> int:
     """Threads per block of the backward: (part of) a tile where blocks run, else 1 (one pixel
     per block, no reduction: the CPU's choice)."""
     return _cuda_block(per_tile, BACKWARD_BLOCK_MAX) if _blocks_run(dev) else 1
+
+
+def _shuffles(dev: torch.device, block: int) -> bool:
+    """Whether the backward sums a block's gradients by warp shuffles
+    (``warpsky.kernels.blend.warp_sum``): on CUDA, for blocks of one warp or a power of two
+    less; the CPU's blocks, and others, take Warp's tile reduction."""
+    return dev.type == "cuda" and block <= 32 and block & (block - 1) == 0
 
 
 def _forward_block(dev: torch.device, per_tile: int) -> int | None:
