@@ -216,31 +216,50 @@ CORE_GRADS = 9
 FULL_GRADS = 12
 
 
-@wp.func_native("""
+#: The packed gradient types (CORE_GRADS and FULL_GRADS floats).
+CORE_VEC = wp.types.vector(length=CORE_GRADS, dtype=float)
+FULL_VEC = wp.types.vector(length=FULL_GRADS, dtype=float)
+
+#: Sum over the 32 lanes of a warp, every component of a vector at each of the 5 shuffle steps
+#: (independent shuffles, not one component's chain after another's), the total in every lane.
+_WARP_SUM = """
 #if defined(__CUDA_ARCH__)
-const unsigned lanes = width == 32 ? 0xffffffffu : (1u << width) - 1u;
-for (int offset = width / 2; offset > 0; offset /= 2)
-    x += __shfl_xor_sync(lanes, x, offset, width);
+constexpr int n = sizeof(x.c) / sizeof(x.c[0]);
+#pragma unroll
+for (int offset = 16; offset > 0; offset /= 2) {
+#pragma unroll
+    for (int i = 0; i < n; ++i)
+        x.c[i] += __shfl_xor_sync(0xffffffffu, x.c[i], offset);
+}
 #endif
 return x;
-""")
-def warp_sum(x: float, width: int) -> float:
-    """The sum of ``x`` over the ``width`` threads of a CUDA block of one warp or less (a power
-    of two up to 32; every thread of the block calls it together), in every thread, by register
-    shuffles: no shared memory, no barrier. On the CPU, ``x`` itself (a block of one thread)."""
+"""
+
+
+@wp.func_native(_WARP_SUM)
+def warp_sum_core(x: CORE_VEC) -> CORE_VEC:
+    """The sum of ``x`` over the 32 threads of a CUDA block of one warp, by register shuffles
+    (no shared memory, no barrier), in every thread; every thread of the block calls it
+    together. On the CPU, ``x`` itself (a block of one thread)."""
+    ...
+
+
+@wp.func_native(_WARP_SUM)
+def warp_sum_full(x: FULL_VEC) -> FULL_VEC:
+    """:func:`warp_sum_core` of the full variant's gradients."""
     ...
 
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __any_sync(width == 32 ? 0xffffffffu : (1u << width) - 1u, p);
+return __any_sync(0xffffffffu, p);
 #else
 return p;
 #endif
 """)
-def warp_any(p: int, width: int) -> int:
-    """Nonzero in every thread when ``p`` is nonzero in any of the ``width`` threads of a CUDA
-    block of one warp or less (called by all of them together); on the CPU, ``p``."""
+def warp_any(p: int) -> int:
+    """Nonzero in every thread when ``p`` is nonzero in any of the 32 threads of a CUDA block of
+    one warp (called by all of them together); on the CPU, ``p``."""
     ...
 
 
@@ -249,11 +268,11 @@ def blend_backward(full: bool, shuffles: bool):
     """The backward kernel and its packed gradient type (see CORE_GRADS/FULL_GRADS): ``full``
     also carries the depth output's gradient and the absgrad sums; without it (depth unused,
     no absgrad) the kernel neither reads depths nor reduces those three values. ``shuffles``:
-    sum a block's gradients with :func:`warp_sum` and skip the Gaussians no pixel of the block
-    takes with :func:`warp_any` (CUDA blocks of one warp or less, a power of two); else with
-    Warp's tile reduction (any block size, and the CPU's blocks)."""
-    width = FULL_GRADS if full else CORE_GRADS
-    grad_vec = wp.types.vector(length=width, dtype=float)
+    sum a block's gradients by warp shuffles (``warp_sum_core`` / ``warp_sum_full``) and skip the
+    Gaussians no pixel of the block takes with :func:`warp_any` (CUDA blocks of exactly one
+    warp); else with Warp's tile reduction (any block size, and the CPU's blocks)."""
+    grad_vec = FULL_VEC if full else CORE_VEC
+    warp_sum = warp_sum_full if full else warp_sum_core
 
     @wp.kernel(module="unique")
     def blend_backward_kernel(
@@ -350,11 +369,10 @@ def blend_backward(full: bool, shuffles: bool):
                             d[10] = wp.abs(v_mx)
                             d[11] = wp.abs(v_my)
             if wp.static(shuffles):
-                if warp_any(takes, block) != 0:  # else no pixel of the block took g: nothing to add
-                    for i in range(wp.static(width)):
-                        d[i] = warp_sum(d[i], block)
+                if warp_any(takes) != 0:  # else no pixel of the block took g: nothing to add
+                    total = warp_sum(d)
                     if lane == 0:
-                        wp.atomic_add(grads, g, d)
+                        wp.atomic_add(grads, g, total)
             else:
                 total = wp.tile_sum(wp.tile(d, preserve_type=True))[0]
                 if lane == 0 and wp.dot(total, total) > 0.0:  # no atomic for a Gaussian the block missed

@@ -103,9 +103,9 @@ def _reduction_block(dev: torch.device, per_tile: int) -> int:
 
 def _shuffles(dev: torch.device, block: int) -> bool:
     """Whether the backward sums a block's gradients by warp shuffles
-    (``warpsky.kernels.blend.warp_sum``): on CUDA, for blocks of one warp or a power of two
-    less; the CPU's blocks, and others, take Warp's tile reduction."""
-    return dev.type == "cuda" and block <= 32 and block & (block - 1) == 0
+    (``warpsky.kernels.blend.warp_sum_core``): on CUDA, for blocks of one whole warp; the CPU's
+    blocks, and others, take Warp's tile reduction."""
+    return dev.type == "cuda" and block == 32
 
 
 def _forward_block(dev: torch.device, per_tile: int) -> int | None:
