@@ -78,7 +78,9 @@ class _BlendTiles(torch.autograd.Function):
 #: far faster than no reduction at all (an atomic add per pixel); skipping, per block, the
 #: Gaussians whose footprint misses the block's pixels measured slower, since nearly every
 #: listed Gaussian meets some pixel of a 16x2 block once binning is exact. The figures are in
-#: docs/benchmarks.md ("Closing the gap"; ``tools/bench_raster.py --backward-block``).
+#: docs/benchmarks.md ("Closing the gap"; ``tools/bench_raster.py --backward-block``). Such a
+#: block sums by warp shuffles (:func:`_shuffles`): 16-23 % less kernel time than Warp's tile
+#: reduction (docs/benchmarks.md, "Fifth round").
 FORWARD_BLOCK_MAX = 256
 BACKWARD_BLOCK_MAX = 32
 
