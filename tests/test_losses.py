@@ -100,8 +100,8 @@ def test_total_variation():
 
 
 def _padded_tv(cubemap):
-    """The seamless TV as it was computed before the convolution: the differences of pad_cubemap's
-    padded faces, each direction's mean."""
+    """The seamless TV straight from pad_cubemap's padded faces: their differences, each
+    direction's mean."""
     p = pad_cubemap(cubemap)
     dx = p[..., 1:-1, 1:] - p[..., 1:-1, :-1]
     dy = p[..., 1:, 1:-1] - p[..., :-1, 1:-1]
@@ -110,8 +110,9 @@ def _padded_tv(cubemap):
 
 @pytest.mark.parametrize("shape", [(6, 3, 5, 5), (2, 6, 2, 4, 4), (6, 1, 1, 1)])
 def test_seamless_total_variation_matches_padded_differences(shape):
-    """The convolution of the padded rings gives the padded differences' TV and gradient: in
-    float64 to 1e-12, in float32 (training's) to float32 rounding; and passes gradcheck."""
+    """total_variation (the torch twin in float64, the Warp kernels in float32: training's)
+    gives the padded differences' TV and gradient: in float64 to 1e-12, in float32 to float32
+    rounding; and passes gradcheck."""
     g = torch.Generator().manual_seed(3)
     cube = torch.rand(shape, generator=g, dtype=torch.float64, requires_grad=True)
     want = _padded_tv(cube)

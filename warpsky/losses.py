@@ -16,6 +16,7 @@ from warpsky.config import LossConfig
 from warpsky.ops.cubemap import padded_rings
 from warpsky.ops.pixel_losses import PixelLosses, pixel_losses
 from warpsky.ops.ssim import ssim_map
+from warpsky.ops.tv import ring_tv, ring_tv_torch
 
 
 def masked_dssim(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, window: int = 11) -> torch.Tensor:
@@ -84,37 +85,14 @@ def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tenso
 
 
 def _seamless_tv(cubemap: torch.Tensor) -> torch.Tensor:
-    """:func:`total_variation` with the seams, [] in ``cubemap``'s dtype: both directions'
-    differences of the padded faces [M, 1, L+2, L+2] (M = B 6 C) as one 2 x 2 convolution, [M, 2,
-    L+1, L+1], their squares summed with :func:`_tv_weights` (each direction's mean over its M L
-    (L+1) pairs; 0 on the outputs that pair the ring's own texels). 6 ops forward and about as
-    many backward, whatever L (the TV term of every method step)."""
+    """:func:`total_variation` with the seams, [] in ``cubemap``'s dtype: the squared
+    differences of the TV pairs of the padded faces [M, L+2, L+2] (M = B 6 C; pairs inside each
+    face and across its edges, :mod:`warpsky.ops.tv`), each direction's mean over its M L (L+1)
+    pairs. float32 (training's) through the Warp kernels, other dtypes through the torch twin."""
     L = cubemap.shape[-1]
-    rings = padded_rings(cubemap).reshape(-1, 1, L + 2, L + 2)
-    diffs = torch.nn.functional.conv2d(rings, _difference_kernels(cubemap.dtype, cubemap.device))
-    return (diffs.square() * _tv_weights(L, rings.shape[0], cubemap.dtype, cubemap.device)).sum()
-
-
-@functools.lru_cache(maxsize=8)
-def _difference_kernels(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """[2, 1, 2, 2] cross-correlation kernels: output (r, s) is p[r, s+1] - p[r, s] (horizontal)
-    and p[r+1, s] - p[r, s] (vertical) of an input p. Made once per dtype and device."""
-    k = torch.zeros(2, 1, 2, 2, dtype=dtype)
-    k[0, 0, 0] = torch.tensor([-1.0, 1.0])
-    k[1, 0, :, 0] = torch.tensor([-1.0, 1.0])
-    return k.to(device)
-
-
-@functools.lru_cache(maxsize=8)
-def _tv_weights(L: int, m: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """[2, L+1, L+1] weights of :func:`_seamless_tv`'s squared differences of m padded faces of
-    L + 2 texels: 1 / (m L (L+1)) on the pairs of the TV (horizontal: the rows of the face,
-    1..L; vertical: its columns, 1..L), 0 on those along the ring (row 0, column 0), which pair
-    border texels with each other. Made once per size, dtype and device."""
-    w = torch.full((2, L + 1, L + 1), 1.0 / (m * L * (L + 1)), dtype=torch.float64)
-    w[0, 0, :] = 0.0
-    w[1, :, 0] = 0.0
-    return w.to(device, dtype)
+    rings = padded_rings(cubemap).reshape(-1, L + 2, L + 2)
+    total = ring_tv(rings) if rings.dtype == torch.float32 else ring_tv_torch(rings)
+    return total / (rings.shape[0] * L * (L + 1))
 
 
 def mutual_distillation(l_s: torch.Tensor, l_b: torch.Tensor) -> torch.Tensor:
