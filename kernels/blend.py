@@ -270,7 +270,8 @@ def blend_backward(full: bool, shuffles: bool):
     no absgrad) the kernel neither reads depths nor reduces those three values. ``shuffles``:
     sum a block's gradients by warp shuffles (``warp_sum_core`` / ``warp_sum_full``) and skip the
     Gaussians no pixel of the block takes with :func:`warp_any` (CUDA blocks of exactly one
-    warp); else with Warp's tile reduction (any block size, and the CPU's blocks)."""
+    warp, and one-thread blocks on the CPU, where both are the thread's own values); else with
+    Warp's tile reduction (any block size, and the CPU's real blocks)."""
     grad_vec = FULL_VEC if full else CORE_VEC
     warp_sum = warp_sum_full if full else warp_sum_core
 

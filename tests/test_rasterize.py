@@ -153,28 +153,15 @@ def test_block_backward_over_several_batches(device, cpu_blocks, opacity, with_d
     assert_grads_close(g_w, g_r)
 
 
-@pytest.mark.parametrize("with_depth", [True, False])
-def test_shuffle_backward(device, monkeypatch, with_depth):
-    """The backward kernel that sums by warp shuffles and skips the Gaussians no pixel of a
-    block takes (CUDA's, for blocks of one warp), on the CPU with blocks of one thread, where
-    its sum and vote are the thread's own values: its skip and its atomic adds against the
-    reference. On a GPU it runs as it does there, with whole warps (as in every test here)."""
-    import warpsky.ops.blend as blend
-
-    if device.type == "cpu":
-        monkeypatch.setattr(blend, "_shuffles", lambda dev, block: True)
-    scene = random_scene(n=300, width=33, height=27, seed=5, spread=0.4, device=device)
-    out_w, out_r, g_w, g_r, _ = render_both(scene, with_depth=with_depth)
-    assert_forward_close(out_w, out_r)
-    assert_grads_close(g_w, g_r)
-
-
-def test_shuffles_only_for_cuda_warps():
+def test_shuffle_sums_only_for_whole_warps_or_single_threads():
+    """The shuffle kernel's sum and vote are over 32 lanes on CUDA (a smaller block would leave
+    lanes of the mask out) and the thread's own values on the CPU, so it serves those blocks
+    alone; the tests with CPU blocks (``cpu_blocks``) check the tile reduction the others take."""
     from warpsky.ops.blend import _shuffles
 
     cuda, cpu = torch.device("cuda", 0), torch.device("cpu")
     assert [_shuffles(cuda, b) for b in (32, 16, 8, 1, 27, 64)] == [True, False, False, False, False, False]
-    assert not any(_shuffles(cpu, b) for b in (1, 16, 32))
+    assert [_shuffles(cpu, b) for b in (1, 16, 32)] == [True, False, False]
 
 
 def test_cuda_blocks_never_straddle_tiles():
