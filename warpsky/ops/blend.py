@@ -107,7 +107,7 @@ def _shuffles(dev: torch.device, block: int) -> bool:
     """Whether the backward sums a block's gradients with ``warpsky.kernels.blend.warp_sum_core``
     (and votes with ``warp_any``): on CUDA for blocks of one whole warp (register shuffles), on
     the CPU for blocks of one thread (where both are the thread's own values: bit for bit the
-    tile reduction's result, with 14-20 % less time in the backward than Warp's tile machinery
+    tile reduction's result, with 14-30 % less time in the backward than Warp's tile machinery
     for one thread). Other blocks (the CPU's real blocks, other CUDA sizes) take the tile
     reduction."""
     return block == (32 if dev.type == "cuda" else 1)
