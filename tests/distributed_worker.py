@@ -35,10 +35,10 @@ def main() -> None:
     rank = int(os.environ.get("RANK", "0"))
     original = Trainer.train_step
 
-    def step(self, psnr=True, read_back=True):
+    def step(self, psnr=True):
         if args.fail_at is not None and rank == args.fail_rank and self.step == args.fail_at:
             raise RuntimeError(f"a deliberate failure in step {self.step}")
-        row = original(self, psnr, read_back)
+        row = original(self, psnr)
         if args.stop_after is not None and rank == 0 and self.step == args.stop_after:
             os.kill(os.getpid(), signal.SIGINT)
         return row

@@ -10,8 +10,8 @@ def interrupt_at(monkeypatch, step: int, sig: int = signal.SIGINT) -> None:
     """Send ``sig`` (default SIGINT, Ctrl-C) to this process at the end of training step ``step``."""
     original = Trainer.train_step
 
-    def step_then_interrupt(self, psnr=True, read_back=True):
-        row = original(self, psnr, read_back)
+    def step_then_interrupt(self, psnr=True):
+        row = original(self, psnr)
         if self.step == step:
             os.kill(os.getpid(), sig)
         return row

@@ -180,22 +180,16 @@ def test_bad_input_names_the_culprit(synth_scene, tmp_path):
 
 def test_driver_measures_psnr_on_logged_steps_and_the_first_only(synth_scene, tmp_path, monkeypatch):
     """The driver asks the step for its PSNR (about 12 ops a photo) on the steps it logs only,
-    and on its first step (for the progress bar), and has the others' values judged a step later
-    (read_back False); metrics.jsonl holds the same values as a trainer that measures and reads
-    back every step, and the parameters after the run are the same bit for bit (the CPU's steps
-    are deterministic)."""
+    and on its first step (for the progress bar);
+    metrics.jsonl holds the same values as a trainer that measures it on every step, and the
+    parameters after the run are the same bit for bit (the CPU's steps are deterministic)."""
     cfg = preset("fast").replace(iterations=7, max_side=32, log_every=3, eval_every=0, preview_every=0,
                                  checkpoint_every=0)
     asked, step = [], Trainer.train_step
-    def record(self, psnr=True, read_back=True):
-        asked.append((psnr, read_back))
-        return step(self, psnr, read_back)
-
-    monkeypatch.setattr(Trainer, "train_step", record)
+    monkeypatch.setattr(Trainer, "train_step", lambda self, psnr=True: asked.append(psnr) or step(self, psnr))
     trainer, _ = train(synth_scene, tmp_path / "run", cfg, progress=False)
     monkeypatch.undo()
-    assert [psnr for psnr, _ in asked] == [True, False, True, False, False, True, True]
-    assert all(read_back == psnr for psnr, read_back in asked)
+    assert asked == [True, False, True, False, False, True, True]
     reference = Trainer(open_scene(synth_scene, trainer.cfg), trainer.cfg)
     expected = [reference.train_step() for _ in range(cfg.train.iterations)]
     rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
@@ -207,12 +201,6 @@ def test_driver_measures_psnr_on_logged_steps_and_the_first_only(synth_scene, tm
         assert torch.equal(p, reference.model.params[k]), k
     # nothing logged: the bar's PSNR comes from every 10th step (and the first and the last)
     asked.clear()
-    monkeypatch.setattr(Trainer, "train_step", record)
+    monkeypatch.setattr(Trainer, "train_step", lambda self, psnr=True: asked.append(psnr) or step(self, psnr))
     train(synth_scene, tmp_path / "quiet", cfg.replace(iterations=12, log_every=0), progress=False)
-    assert [psnr for psnr, _ in asked] == [True] + [False] * 8 + [True, False, True]
-    assert [read_back for _, read_back in asked] == [psnr for psnr, _ in asked]
-    # a checkpoint reads the state after its step: that step's values are read back and judged
-    asked.clear()
-    monkeypatch.setattr(Trainer, "train_step", record)
-    train(synth_scene, tmp_path / "saved", cfg.replace(iterations=6, log_every=0, checkpoint_every=4), progress=False)
-    assert asked == [(True, True), (False, False), (False, False), (False, True), (False, False), (True, True)]
+    assert asked == [True] + [False] * 8 + [True, False, True]

@@ -85,62 +85,6 @@ def test_non_finite_gradient_is_skipped_not_applied(synth_scene):
     assert trainer.train_step()["skipped"] == 0
 
 
-def test_a_held_non_finite_step_moves_nothing_and_is_judged_at_the_next(synth_scene, device):
-    """A step that does not wait for its values (read_back False) and has a NaN gradient changes
-    no parameter, no Adam moment or step count and no densification statistic (the device
-    applies the skip); the guard records it when the next step settles it."""
-    cfg = preset("fast")
-    trainer = Trainer(open_scene(synth_scene, cfg), cfg, device)
-    trainer.train_step()
-    assert trainer.strategy.collects(trainer.step)
-    params = {k: p.detach().clone() for k, p in trainer.model.params.items()}
-    moments = {k: {n: v.clone() for n, v in o.state[o.param_groups[0]["params"][0]].items()}
-               for k, o in trainer.optimizers.items()}
-    stats = {k: trainer.strategy_state[k].clone() for k in ("grad2d", "count")}
-    hook = trainer.model.params["opacities"].register_hook(lambda g: g * float("nan"))
-    row = trainer.train_step(psnr=False, read_back=False)
-    hook.remove()
-    assert "skipped" not in row and "total" not in row and trainer.step == 2
-    assert trainer.guard.events == [] and trainer.guard.holds
-    for k, p in trainer.model.params.items():
-        assert torch.equal(p.detach(), params[k]), k
-    for k, o in trainer.optimizers.items():
-        for n, v in o.state[o.param_groups[0]["params"][0]].items():
-            assert torch.equal(v, moments[k][n]), (k, n)
-    for k in stats:
-        assert torch.equal(trainer.strategy_state[k], stats[k]), k
-    row = trainer.train_step(psnr=False, read_back=False)  # a good step: it judges the held one
-    assert trainer.guard.events == [{"step": 1, "event": "skip", "non_finite": "opacities"}]
-    for k in ("means", "scales", "opacities"):  # a good step moves them again
-        assert not torch.equal(trainer.model.params[k].detach(), params[k]), k
-    assert trainer.settle_guard() is None and not trainer.guard.holds
-    assert len(trainer.guard.events) == 1
-
-
-def test_held_steps_roll_back_at_the_step_that_judges_them(synth_scene, device):
-    """Repeated non-finite steps that were not waited for roll back at the step that judges the
-    last of them: its row says rolled_back, the step count goes back to the snapshot's, and the
-    guard's events are those of steps judged at once."""
-    cfg = preset("fast")
-    trainer = Trainer(open_scene(synth_scene, cfg), cfg, device)
-    trainer.guard = StepGuard(max_bad_in_row=2, snapshot_every=2)
-    assert trainer.train_step()["skipped"] == 0  # a good step: the snapshot (the state it started from)
-    hook = trainer.model.params["opacities"].register_hook(lambda g: g * float("nan"))
-    rows = [trainer.train_step(psnr=False, read_back=False) for _ in range(2)]
-    hook.remove()
-    assert [r.get("rolled_back", 0) for r in rows] == [0, 0] and trainer.step == 3
-    row = trainer.train_step(psnr=False, read_back=False)
-    assert row.get("rolled_back") == 1 and trainer.step == 0 and not trainer.guard.holds
-    assert [(e["step"], e["event"]) for e in trainer.guard.events] == [(1, "skip"), (2, "rollback")]
-    # held by the last step of a run: settle_guard judges it (here a rollback)
-    trainer.model.params["opacities"].register_hook(lambda g: g * float("nan"))
-    trainer.train_step(psnr=False, read_back=False)
-    trainer.train_step(psnr=False, read_back=False)
-    assert trainer.settle_guard()["rolled_back"] == 1 and trainer.step == 0
-    with pytest.raises(ValueError, match="read_back=True"):
-        trainer.train_step(psnr=True, read_back=False)
-
-
 def test_a_rollback_row_holds_a_nan_psnr_only_where_one_was_asked_for(synth_scene):
     """Repeated non-finite steps roll back to the last good snapshot; the row of that step says
     so, with a NaN PSNR when the step measured one and no PSNR key when it did not (the driver's

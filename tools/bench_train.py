@@ -243,13 +243,12 @@ def warpsky_trainer(scene_dir: Path, kind: str, args, device: torch.device, iter
 
 
 def driver_step(trainer) -> dict:
-    """One training step as ``warpsky train`` takes it (``warpsky.train.driver.step_reads``): the
-    PSNR (about 12 ops a photo) measured only on the steps its progress bar shows, the values
-    read back only there and where the driver reads the state."""
-    from warpsky.train.driver import step_reads
+    """One training step as ``warpsky train`` takes it: the PSNR (about 12 ops a photo) measured
+    only on the steps its driver logs."""
+    from warpsky.train.driver import is_due
 
-    psnr, read_back = step_reads(trainer.cfg.train, trainer.step + 1, first=False)
-    return trainer.train_step(psnr=psnr, read_back=read_back)
+    t = trainer.cfg.train
+    return trainer.train_step(psnr=is_due(t.log_every, trainer.step + 1, t.iterations))
 
 
 def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:

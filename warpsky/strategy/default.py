@@ -76,8 +76,7 @@ class DefaultStrategy(DensityControl):
 
     def step_post_backward(self, params: Params, optimizers: Optimizers, state: dict, step: int,
                            info: dict | list[dict], generator: torch.Generator | None = None,
-                           all_reduce: Callable[[torch.Tensor], None] | None = None,
-                           skip: torch.Tensor | None = None) -> dict[str, int]:
+                           all_reduce: Callable[[torch.Tensor], None] | None = None) -> dict[str, int]:
         """Accumulate the gradient statistics of this step; refine and reset when due.
 
         ``info`` is rasterize's ``meta`` dict of one camera, or a list of them (the step's
@@ -89,28 +88,24 @@ class DefaultStrategy(DensityControl):
         does), so the thresholds keep their per-camera meaning at any batch size.
         ``all_reduce`` (``f(tensor)``, summing it in place over the processes of a distributed
         run) makes this step's statistics those of the whole batch on every process, so every
-        process refines alike. ``generator`` seeds the split samples. ``skip``: 0-d, 1 where this
-        step's gradients are not finite (a step whose guard verdict comes later,
-        :meth:`warpsky.train.guard.StepGuard.hold`): its statistics are left out, on the device.
-        Returns the numbers of
+        process refines alike. ``generator`` seeds the split samples. Returns the numbers of
         Gaussians ``duplicated``, ``split`` and ``pruned`` by this step (zeros when no refine ran).
         """
         state["step"] = step
         counts = {"duplicated": 0, "split": 0, "pruned": 0}
         if not self.collects(step):
             return counts
-        self._accumulate(state, [info] if isinstance(info, dict) else info, all_reduce, skip)
+        self._accumulate(state, [info] if isinstance(info, dict) else info, all_reduce)
         if step > self.refine_start and step % self.refine_every == 0:
             counts = self._refine(params, optimizers, state, step, generator)
         if step > 0 and step % self.reset_every == 0:
             reset_opacity(params, optimizers, self.reset_value)
         return counts
 
-    def _accumulate(self, state: dict, infos: list[dict], all_reduce: Callable[[torch.Tensor], None] | None,
-                    skip: torch.Tensor | None) -> None:
+    def _accumulate(self, state: dict, infos: list[dict],
+                    all_reduce: Callable[[torch.Tensor], None] | None) -> None:
         """Add this step's statistics to ``state``: per Gaussian [N], the sums over the step's
-        cameras of :meth:`_camera_statistics` (summed over the processes by ``all_reduce``);
-        none where ``skip`` (0-d) is 1."""
+        cameras of :meth:`_camera_statistics` (summed over the processes by ``all_reduce``)."""
         grad2d = count = None
         for info in infos:
             norm, seen = self._camera_statistics(info)
@@ -119,9 +114,6 @@ class DefaultStrategy(DensityControl):
             both = torch.stack([grad2d, count])
             all_reduce(both)
             grad2d, count = both
-        if skip is not None:
-            keep = skip == 0
-            grad2d, count = torch.where(keep, grad2d, 0.0), torch.where(keep, count, 0.0)
         state["grad2d"] += grad2d
         state["count"] += count
 

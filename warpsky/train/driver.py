@@ -171,19 +171,6 @@ def is_due(every: int, step: int, iterations: int) -> bool:
     return bool(every) and (step % every == 0 or step == iterations)
 
 
-def step_reads(t, after: int, first: bool) -> tuple[bool, bool]:
-    """(psnr, read_back) for :meth:`Trainer.train_step <warpsky.train.loop.Trainer.train_step>`
-    as ``warpsky train`` takes the step that leaves ``after`` steps done, under the
-    :class:`~warpsky.config.TrainConfig` ``t`` (``first``: the process's first step). The PSNR
-    on the progress bar's steps (the first, then the logged ones, every 10th when nothing is
-    logged); the values read back on those and where the state is read after the step (logs,
-    evaluations, previews, checkpoints, the last step), not waited for elsewhere."""
-    psnr = first or is_due(t.log_every or 10, after, t.iterations)
-    observed = after >= t.iterations or any(is_due(every, after, t.iterations) for every in
-                                            (t.log_every, t.eval_every, t.preview_every, t.checkpoint_every))
-    return psnr, psnr or observed
-
-
 def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
                 board: TensorBoardLog | None) -> tuple[Trainer, bool]:
     """Steps until ``cfg.train.iterations`` or a Ctrl-C (on any process); rank 0 logs (to
@@ -207,27 +194,27 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
         """Add the time since ``t0`` to train_seconds; with ``wait``, once the device has finished
         the work queued. Waiting only where train_seconds is read (logs, evaluations, previews,
         checkpoints, the end) lets the host prepare the next step while the device still runs this
-        one's optimizer steps; every step waits for the device anyway (the binning's count), so the
-        device time not waited for lands in the next step's interval and the sum stays whole."""
+        one's optimizer steps; every step waits for the device anyway (the binning's count, the
+        guard's read back), so the device time not waited for lands in the next step's interval and
+        the sum stays whole."""
         if wait and cuda:
             torch.cuda.synchronize(trainer.device)
         trainer.train_seconds += time.perf_counter() - t0
 
     bar = tqdm(total=t.iterations, initial=trainer.step, desc="training", unit="it", disable=not (progress and main))
     stopped = False
-    # the bar shows the loss and PSNR of the last step that measured them (step_reads)
-    shown_loss = shown_psnr = None
-    everies = (t.log_every, t.eval_every, t.preview_every, t.checkpoint_every)
+    # the bar shows the PSNR of the last step that measured it: this process's first step, then
+    # the logged ones (every 10th when nothing is logged); the others leave its ops out
+    shown_psnr, bar_every = None, t.log_every or 10
     with _StopFlag(stop_signals(world)) as stop:
         while trainer.step < t.iterations and not stopped:
             t0 = time.perf_counter()
-            psnr, read_back = step_reads(t, trainer.step + 1, first=shown_psnr is None)
-            row = trainer.train_step(psnr=psnr, read_back=read_back)
-            add_step_time(t0, wait=any(due(every, trainer.step) for every in everies))
-            shown_loss, shown_psnr = row.get("total", shown_loss), row.get("psnr", shown_psnr)
+            row = trainer.train_step(psnr=shown_psnr is None or due(bar_every, trainer.step + 1))
+            add_step_time(t0, wait=any(due(every, trainer.step) for every in (t.log_every, t.eval_every,
+                                                                              t.preview_every, t.checkpoint_every)))
+            shown_psnr = row.get("psnr", shown_psnr)
             bar.update(1)
-            bar.set_postfix(loss=f"{shown_loss:.4f}" if shown_loss is not None else "-", psnr=f"{shown_psnr:.2f}",
-                            gaussians=row["gaussians"])
+            bar.set_postfix(loss=f"{row['total']:.4f}", psnr=f"{shown_psnr:.2f}", gaussians=row["gaussians"])
             stopped = world.any(stop.requested, trainer.device)  # every process stops after the same step
             if not main:
                 continue
@@ -241,7 +228,6 @@ def _train_loop(trainer: Trainer, run: RunDir, cfg: RunConfig, progress: bool,
                     board.previews(trainer.step, paths)
             if due(t.checkpoint_every, trainer.step):
                 save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)
-        trainer.settle_guard()  # a step left held when a stop came early
         add_step_time(time.perf_counter(), wait=True)  # the last step's device work
         if main:
             save_checkpoint(run.checkpoint_path, trainer.state_dict(), cfg)

@@ -17,15 +17,6 @@ one read back); :meth:`StepGuard.check` does both:
 
 Every skip and rollback is recorded in :attr:`StepGuard.events` (step, what, where) for the
 metrics file and the progress bar.
-
-A step need not wait for its own verdict (:meth:`StepGuard.hold`): its values go to the host
-behind the work queued so far, without waiting, and the device gets a 0-d ``skip`` flag (1 where
-one of them is not finite) that the optimizers apply themselves (torch's fused Adam leaves its
-parameters, moments and step count as they were where ``found_inf`` is 1, as for a mixed-precision
-step). :meth:`StepGuard.settle` judges the held values later, by when the device has long passed
-them (the trainer: at its next step, after that step's binning has waited for the device anyway),
-with the rules above. The host's wait at the end of every backward, about a millisecond of an
-otherwise idle host on a GPU (the blend backward still running), goes.
 """
 
 from __future__ import annotations
@@ -59,8 +50,6 @@ class StepGuard:
     bad_in_row: int = 0
     rollbacks: int = 0
     good_steps: int = 0
-    #: the held step's (step, names, host values [G] float64, the copy's end (CUDA) or None)
-    _held: tuple | None = field(default=None, repr=False, compare=False)
 
     @staticmethod
     def probe(loss: torch.Tensor,
@@ -100,41 +89,6 @@ class StepGuard:
         self.events.append({"step": step, "event": "rollback", "non_finite": bad})
         return Verdict("rollback")
 
-    def hold(self, step: int, names: list[str], values: torch.Tensor) -> torch.Tensor:
-        """Hold step ``step``'s :meth:`probe` ``values`` [G] (float64, on the device; ``names``
-        theirs) for :meth:`settle`, which must come first if a step is held already. Returns the
-        step's ``skip`` flag, 0-d float32 on the device: 1.0 where a value is not finite, else
-        0.0 (for the optimizers' ``found_inf``). The values are copied to (pinned) host memory
-        behind the work queued so far, with no host wait."""
-        if self._held is not None:
-            raise RuntimeError(f"step {self._held[0]}'s guard values are still held: settle them before holding step {step}'s")
-        cuda = values.device.type == "cuda"
-        host = torch.empty(values.shape, dtype=values.dtype, pin_memory=cuda)
-        host.copy_(values, non_blocking=cuda)
-        done = None
-        if cuda:
-            done = torch.cuda.Event()
-            done.record(torch.cuda.current_stream(values.device))
-        self._held = (step, list(names), host, done)
-        return values.sum().isfinite().logical_not().float()  # a sum of finite norms stays finite in float64
-
-    @property
-    def holds(self) -> bool:
-        """Whether a step's values are held, not yet settled."""
-        return self._held is not None
-
-    def settle(self) -> tuple[int, Verdict] | None:
-        """(step, verdict) of the step held by :meth:`hold`, judged now (:meth:`judge`, no
-        gradients to drop: that step's are gone), and nothing held after it; None when nothing
-        was held. Waits only for that step's values, not for the work queued after them."""
-        if self._held is None:
-            return None
-        step, names, host, done = self._held
-        self._held = None
-        if done is not None:
-            done.synchronize()
-        return step, self.judge(step, names, host.tolist(), ())
-
     def check(self, step: int, loss: torch.Tensor, named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
         """:meth:`probe` and :meth:`judge` with their own host sync."""
         named = list(named_params)
@@ -146,7 +100,5 @@ class StepGuard:
                 "good_steps": self.good_steps}
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict`; a held step's values (of the state left) are dropped."""
-        self._held = None
         self.events = list(state["events"])
         self.bad_in_row, self.rollbacks, self.good_steps = state["bad_in_row"], state["rollbacks"], state["good_steps"]

@@ -47,7 +47,7 @@ from warpsky.strategy import DefaultStrategy
 from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers
 from .distributed import World
 from .graphs import capture_parts
-from .guard import StepGuard, TrainingDiverged, Verdict
+from .guard import StepGuard, TrainingDiverged
 from .photos import PREFETCH, DrawOrder, PhotoStore
 from .poses import PoseRefiner
 from .seeding import derived_seed
@@ -255,7 +255,7 @@ class Trainer:
         keep = 1.0 - v["transient"] if "transient" in v and self.cfg.loss.pseudo_masks else None
         return psnr_tensor(image, v["image"], keep)
 
-    def train_step(self, psnr: bool = True, read_back: bool = True) -> dict[str, float]:
+    def train_step(self, psnr: bool = True) -> dict[str, float]:
         """One optimisation step on ``batch_size`` training photos (this process renders its
         share). Returns the loss terms and, with ``psnr``, ``psnr`` [dB] on the supervised pixels
         (means over the batch), ``gaussians``, the strategy's counts and ``skipped`` (1 when the
@@ -264,15 +264,7 @@ class Trainer:
         driver asks on its first step and the steps it logs); every process of a distributed run
         must ask alike. After repeated failures the guard restores the last good in-memory
         snapshot (row ``rolled_back``: 1, ``psnr`` NaN when asked for; ``self.step`` goes back
-        with it); see warpsky.train.guard.
-
-        ``read_back`` False: the host does not wait for this step's values. The guard holds them
-        and judges them at the next step (or :meth:`settle_guard`), and the optimizers and the
-        statistics skip a non-finite step on the device (``StepGuard.hold``); the row then has
-        neither loss terms nor ``skipped``, and a rollback that the held step calls for comes at
-        the next step (its row says ``rolled_back``). Needs ``psnr`` False (a PSNR is read)."""
-        if psnr and not read_back:
-            raise ValueError("train_step(psnr=True) reads the step's values back: pass read_back=True with it")
+        with it); see warpsky.train.guard."""
         model, t = self.model, self.cfg.train
         batch = self.draws.take(t.batch_size)
         slots = self.slots
@@ -308,19 +300,11 @@ class Trainer:
         if self.poses is not None:
             named.append(("pose_delta", self.poses.delta))
         self.world.all_reduce_grads([p for _, p in named])
-        failed_at = self._settle_held()  # the step held before this one, if any
-        if failed_at is not None:
-            return self._roll_back(failed_at, {"psnr": float("nan")} if psnr else {})
+        # the step's one read back: its loss terms and the guard's values together
         checked, probed = self.guard.probe(sums[names.index("total")], named)
-        values = torch.cat([sums, *probed])
-        skip = None
-        if read_back:  # the step's one read back: its loss terms and the guard's values together
-            host = values.tolist()
-            row = {name: value / t.batch_size for name, value in zip(names, host)}  # the batch means
-            verdict = self.guard.judge(self.step, checked, host[len(names):], named)
-        else:  # judged at the next step; the device applies the verdict (guard module doc)
-            row, verdict = {}, Verdict("ok")
-            skip = self.guard.hold(self.step, checked, values[len(names):])
+        values = torch.cat([sums, *probed]).tolist()
+        row = {name: value / t.batch_size for name, value in zip(names, values)}  # the batch means
+        verdict = self.guard.judge(self.step, checked, values[len(names):], named)
         counts = {}
         if verdict.action == "ok":
             if verdict.snapshot:
@@ -332,61 +316,26 @@ class Trainer:
                     group["lr"] = lr
             extra = [o for o in (self.model_optimizer, self.pose_optimizer) if o is not None]
             for opt in [*self.optimizers.values(), *extra]:
-                opt.found_inf = skip  # fused Adam: no update where it is 1 (None: none held)
                 opt.step()
             for _, p in named:  # every optimiser's parameters: zero_grad(set_to_none=True) each, in one loop
                 p.grad = None
             reduce = self.world.all_reduce_sum if self.world.size > 1 else None  # one process: nothing to stack
             counts = self.strategy.step_post_backward(model.params, self.optimizers, self.strategy_state, self.step,
-                                                      infos, generator=self.generator, all_reduce=reduce, skip=skip)
+                                                      infos, generator=self.generator, all_reduce=reduce)
             if model.num_gaussians == 0:
                 raise TrainingDiverged(f"step {self.step}: every Gaussian was pruned; check the scene's masks and "
                                        "the densification settings")
         elif verdict.action == "rollback" and self._last_good is not None:
-            return {**row, **self._roll_back(self.step, {"psnr": float("nan")} if psnr else {})}
+            failed_at, guard_state = self.step, self.guard.state_dict()
+            self.load_state_dict(self._last_good)
+            self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
+            # draw past the photos that led here, so the replay does not take the same path
+            self.draws.take((failed_at - self.step + 1) * t.batch_size)
+            failed = {"psnr": float("nan")} if psnr else {}  # the PSNR measured was of the state left behind
+            return {**row, **failed, "gaussians": self.model.num_gaussians, "rolled_back": 1}
         self.step += 1
-        row.update(gaussians=model.num_gaussians, **counts)
-        if read_back:
-            row["skipped"] = int(verdict.action != "ok")
+        row.update(gaussians=model.num_gaussians, skipped=int(verdict.action != "ok"), **counts)
         return row
-
-    def _settle_held(self) -> int | None:
-        """Judge the step the guard holds (:meth:`StepGuard.settle
-        <warpsky.train.guard.StepGuard.settle>`), if any: keep the snapshot it asks for (the
-        state it left, which the steps after it have not moved: their optimizers have not run),
-        or return its number where it asks for a rollback (None otherwise). No rollback without a
-        snapshot, as for a step judged at once."""
-        settled = self.guard.settle()
-        if settled is None:
-            return None
-        step, verdict = settled
-        if verdict.action == "rollback" and self._last_good is not None:
-            return step
-        if verdict.snapshot:
-            self._last_good = copy.deepcopy(self.state_dict())
-        return None
-
-    def settle_guard(self) -> dict | None:
-        """Judge the step left held by a ``train_step(read_back=False)``, as the next step would:
-        the driver calls it before a run's last checkpoint. Returns the rollback's row where the
-        guard rolled back (as :meth:`train_step`'s), else None."""
-        failed_at = self._settle_held()
-        return None if failed_at is None else self._roll_back(failed_at, {})
-
-    def _roll_back(self, failed_at: int, failed: dict) -> dict:
-        """Restore the last good snapshot after step ``failed_at`` failed once too often (the
-        guard's verdict); the gradients of the step that ran are dropped. Returns the step's row
-        (``rolled_back`` 1; ``failed``: the PSNR's NaN where it was asked for)."""
-        for _, p in self.model.named_parameters():
-            p.grad = None
-        if self.poses is not None:
-            self.poses.delta.grad = None
-        guard_state = self.guard.state_dict()
-        self.load_state_dict(self._last_good)
-        self.guard.load_state_dict(guard_state)  # keep counting rollbacks across the restore
-        # draw past the photos that led here, so the replay does not take the same path
-        self.draws.take((failed_at - self.step + 1) * self.cfg.train.batch_size)
-        return {**failed, "gaussians": self.model.num_gaussians, "rolled_back": 1}
 
     # ------------------------------------------------------------------ state
 
