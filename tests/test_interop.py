@@ -139,3 +139,30 @@ def test_descriptors_equal_warps_own(device, shape, dtype, index):
     theirs = wp.from_torch(t, dtype=dtype, return_ctype=True)
     fields = lambda d: (d.data, d.grad, d.ndim, d.flags, tuple(d.shape), tuple(d.strides))  # noqa: E731
     assert fields(ours) == fields(theirs)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available() or wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
+def test_warp_launches_follow_torchs_current_stream():
+    """on_stream leaves Warp's stream on torch's current one (so the next call costs a lookup),
+    follows torch onto a side stream and back, and a kernel launched under the side stream sees
+    the values torch's ops queued there before it."""
+    from warpsky.ops.interop import on_stream
+    from warpsky.ops.tv import ring_tv, ring_tv_torch
+
+    dev = torch.device("cuda", 0)
+    wdev = warp_device(dev)
+    with on_stream(dev):
+        pass
+    assert wdev.stream.cuda_stream == torch.cuda.current_stream(dev).cuda_stream  # left there on exit
+    side = torch.cuda.Stream(dev)
+    side.wait_stream(torch.cuda.current_stream(dev))
+    with torch.cuda.stream(side):
+        a = torch.randn(2048, 2048, device=dev)
+        rings = (a @ a).view(-1)[: 18 * 16 * 16].view(18, 16, 16) * 1e-3  # queued behind a matmul
+        got = ring_tv(rings)
+        assert wdev.stream.cuda_stream == side.cuda_stream
+        expected = ring_tv_torch(rings.double())
+    torch.cuda.current_stream(dev).wait_stream(side)
+    with on_stream(dev):
+        assert wdev.stream.cuda_stream == torch.cuda.current_stream(dev).cuda_stream
+    torch.testing.assert_close(got.double(), expected, rtol=1e-5, atol=0)

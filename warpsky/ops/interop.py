@@ -182,15 +182,19 @@ def _warp_stream(device: torch.device) -> wp.Stream:
 
 @contextlib.contextmanager
 def on_stream(device: torch.device):
-    """Launch Warp kernels on torch's current stream of ``device`` (no-op on the CPU, and when
-    Warp already launches there). No device-side wait is added on entry: warpsky queues all its
-    work, torch's and Warp's, on that one stream, which orders it."""
-    if device.type != "cuda":
-        yield
-        return
-    stream = _warp_stream(device)
-    if stream.device.stream is stream:
-        yield
-        return
-    with wp.ScopedStream(stream, sync_enter=False):
-        yield
+    """Launch Warp kernels on torch's current stream of ``device`` (no-op on the CPU). No
+    device-side wait is added: warpsky queues all its work, torch's and Warp's, on that one
+    stream, which orders it.
+
+    Warp's stream for the device is set to torch's and left so (not restored on exit), so
+    the next call finds it there and costs a lookup: a scoped swap and its restore, two
+    ``set_stream`` calls each, cost about 20 of them a training step (in-process A/B on an
+    H200, 2026-12-25: the baseline's step 3-5 % shorter, the method's refine steps 4-7 %;
+    docs/benchmarks.md). Warp's own allocations and utilities then run on torch's stream too.
+    A call under another torch stream (``torch.cuda.stream(s)``) moves Warp's there, and the
+    next call on the default stream moves it back."""
+    if device.type == "cuda":
+        stream = _warp_stream(device)
+        if stream.device.stream is not stream:
+            stream.device.set_stream(stream, sync=False)
+    yield
