@@ -94,3 +94,51 @@ def exponential_lr(start: float, end: float, step: int, steps: int) -> float:
     if start <= 0 or end <= 0:
         return start * (1 - t) + end * t
     return math.exp(math.log(start) * (1 - t) + math.log(end) * t)
+
+
+#: the Adam settings :func:`step_adams` steps itself (torch's fused kernel, plain Adam); a group
+#: with any other value goes through ``Adam.step``
+_PLAIN = {"fused": True, "amsgrad": False, "maximize": False, "capturable": False, "differentiable": False,
+          "decoupled_weight_decay": False}
+
+
+def step_adams(optimizers) -> None:
+    """``opt.step()`` for each of ``optimizers`` (``torch.optim.Adam``): for the fused, plain
+    ones (:data:`_PLAIN`; those of :func:`make_optimizers` and the trainer's) one
+    ``torch._foreach_add_`` of every step count and one ``torch._fused_adam_`` a parameter group,
+    the calls ``Adam.step`` makes, so the same values bit for bit (tests/test_gaussians_adam.py);
+    the others by their own ``step``. It skips what ``Adam.step`` does around those calls (hooks,
+    profiler ranges, grouping by device and dtype), about 30 us an optimizer on the CPU VM (6
+    Adam.step 202 us, this 33 us), and a training step makes 6 to 9 of them. No step hooks run.
+    The state is Adam's own (lazily made as Adam makes it), so its state_dict and the strategy's
+    edits of it stay as they are."""
+    calls, counts = [], []
+    for opt in optimizers:
+        if any(group.get(k, v) != v for group in opt.param_groups for k, v in _PLAIN.items()):
+            opt.step()
+            continue
+        for group in opt.param_groups:
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            states = [_adam_state(opt.state[p], p) for p in params]
+            counts += [s["step"] for s in states]
+            calls.append((group, params, states))
+    if counts:
+        torch._foreach_add_(counts, 1)
+    for group, params, states in calls:
+        beta1, beta2 = group["betas"]
+        torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
+                           [s["exp_avg_sq"] for s in states], [], [s["step"] for s in states], amsgrad=False,
+                           lr=group["lr"], beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
+                           eps=group["eps"], maximize=False)
+
+
+def _adam_state(state: dict, p: torch.Tensor) -> dict:
+    """Fused Adam's state of ``p`` (``state``, filled as Adam fills it on first use: a float32
+    step count on ``p``'s device and two zero moments)."""
+    if not state:
+        state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+        state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    return state

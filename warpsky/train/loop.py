@@ -44,7 +44,7 @@ from warpsky.model import SplatModel, scene_near_plane, training_extent
 from warpsky.models import SkyAwareModel
 from warpsky.strategy import DefaultStrategy
 
-from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers
+from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers, step_adams
 from .distributed import World
 from .graphs import capture_parts
 from .guard import StepGuard, TrainingDiverged
@@ -315,8 +315,7 @@ class Trainer:
                 for group, lr in zip(self.model_optimizer.param_groups, self.model_lrs(self.step)):
                     group["lr"] = lr
             extra = [o for o in (self.model_optimizer, self.pose_optimizer) if o is not None]
-            for opt in [*self.optimizers.values(), *extra]:
-                opt.step()
+            step_adams([*self.optimizers.values(), *extra])
             for _, p in named:  # every optimiser's parameters: zero_grad(set_to_none=True) each, in one loop
                 p.grad = None
             reduce = self.world.all_reduce_sum if self.world.size > 1 else None  # one process: nothing to stack
