@@ -256,7 +256,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     module attributes wrapped for the duration, then restored)."""
     import warpsky.train.loop as loop
 
-    saved = {"loss": loop.sky_aware_loss, "backward": torch.Tensor.backward, "adam": torch.optim.Adam.step}
+    saved = {"loss": loop.sky_aware_loss, "backward": torch.Tensor.backward, "adam": loop.step_adams}
     model = trainer.model
     model.view_appearance = clock.wrap("encoders (appearance)", model.view_appearance)
     model.render = clock.wrap("render (bake, rasterize, sky)", model.render)
@@ -264,7 +264,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
     trainer.strategy.step_post_backward = clock.wrap("densification", trainer.strategy.step_post_backward)
     loop.sky_aware_loss = clock.wrap("loss", saved["loss"])
     torch.Tensor.backward = clock.wrap("backward", saved["backward"])
-    torch.optim.Adam.step = clock.wrap("optimizers", saved["adam"])
+    loop.step_adams = clock.wrap("optimizers", saved["adam"])  # every optimizer of the step (its Adam.step calls too)
     try:
         for _ in range(steps):
             with clock.stage("step"):
@@ -273,7 +273,7 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
         for name in ("view_appearance", "render"):
             delattr(model, name)
         del trainer.guard.probe, trainer.strategy.step_post_backward
-        loop.sky_aware_loss, torch.Tensor.backward, torch.optim.Adam.step = saved["loss"], saved["backward"], saved["adam"]
+        loop.sky_aware_loss, torch.Tensor.backward, loop.step_adams = saved["loss"], saved["backward"], saved["adam"]
 
 
 def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None:
