@@ -124,14 +124,15 @@ def step_adams(optimizers) -> None:
             states = [_adam_state(opt.state[p], p) for p in params]
             counts += [s["step"] for s in states]
             calls.append((group, params, states))
-    if counts:
-        torch._foreach_add_(counts, 1)
-    for group, params, states in calls:
-        beta1, beta2 = group["betas"]
-        torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
-                           [s["exp_avg_sq"] for s in states], [], [s["step"] for s in states], amsgrad=False,
-                           lr=group["lr"], beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
-                           eps=group["eps"], maximize=False)
+    with torch.no_grad():  # as Adam.step
+        if counts:
+            torch._foreach_add_(counts, 1)
+        for group, params, states in calls:
+            beta1, beta2 = group["betas"]
+            torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
+                               [s["exp_avg_sq"] for s in states], [], [s["step"] for s in states], amsgrad=False,
+                               lr=group["lr"], beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
+                               eps=group["eps"], maximize=False)
 
 
 def _adam_state(state: dict, p: torch.Tensor) -> dict:
