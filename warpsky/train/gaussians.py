@@ -109,7 +109,9 @@ def step_adams(optimizers) -> None:
     the calls ``Adam.step`` makes, so the same values bit for bit (tests/test_gaussians_adam.py);
     the others by their own ``step``. It skips what ``Adam.step`` does around those calls (hooks,
     profiler ranges, grouping by device and dtype), about 30 us an optimizer on the CPU VM (6
-    Adam.step 202 us, this 33 us), and a training step makes 6 to 9 of them. No step hooks run.
+    Adam.step 202 us, this 33-39 us), and a training step makes 6 to 9 of them: the baseline's
+    step 7-8 % shorter, the method's 4-5 % (in-process A/B, H100, 2026-12-25; docs/benchmarks.md).
+    No step hooks run.
     The state is Adam's own (lazily made as Adam makes it), so its state_dict and the strategy's
     edits of it stay as they are."""
     calls, counts = [], []
