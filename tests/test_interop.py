@@ -142,7 +142,7 @@ def test_descriptors_equal_warps_own(device, shape, dtype, index):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available() or wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
-def test_warp_launches_follow_torchs_current_stream():
+def test_warp_launches_follow_torchs_current_cuda_stream():
     """on_stream leaves Warp's stream on torch's current one (so the next call costs a lookup),
     follows torch onto a side stream and back, and a kernel launched under the side stream sees
     the values torch's ops queued there before it."""
