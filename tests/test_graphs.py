@@ -168,7 +168,7 @@ def test_trainer_on_the_cpu_runs_the_eager_modules(synth_scene):
 
 
 @needs_cuda
-def test_graphs_match_the_eager_modules_over_optimiser_steps():
+def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
     """A step of Adam for each photo of PHOTOS (each a new size of the encoders' input) on a loss
     through the graphed encoders, sky and fine encoder, and the same steps on an eager copy, in
     float64 (no TF32, and rounding far below the tolerance, so that only the graphs' own mistakes
@@ -210,7 +210,7 @@ def test_graphs_match_the_eager_modules_over_optimiser_steps():
 
 
 @needs_cuda
-def test_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
+def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     """MLPGraphs captured at 5,000 Gaussians, through four Adam steps, against an eager copy, in
     float64: the residual, the gradients of the colours, features, code and every weight, and
     the weights after each step, to 1e-10; a call of 4,999 rows runs the eager MLP."""
@@ -258,7 +258,7 @@ def _first_step_gradients(trainer: Trainer) -> dict[str, torch.Tensor]:
 
 
 @needs_cuda
-def test_a_trainer_with_graphs_steps_as_one_without(synth_scene):
+def test_a_trainer_with_cuda_graphs_steps_as_one_without(synth_scene):
     """The first method step on cuda with the graphs and without, from the same seed: every
     parameter's gradient agrees to a relative (L2) error of 1e-3. Float32 on the GPU: the
     rasteriser's and the cubemap lookup's atomic sums and cuDNN's TF32 convolutions reorder and
