@@ -280,6 +280,52 @@ def test_pixel_ray_jitter_is_the_jittered_pinhole_ray():
     torch.testing.assert_close(d.reshape(-1, 3), expected, rtol=0, atol=1e-14)
 
 
+def _expected_rays(view, K, w, h, uv, unit):
+    """R^T K^-1 [x + u, y + v, 1] in float64 for offsets uv [h w, 2] (row-major pixels)."""
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    uv = uv.double().reshape(h, w, 2)
+    pixels = torch.stack([xs + uv[..., 0], ys + uv[..., 1], torch.ones_like(xs)], dim=-1).reshape(-1, 3)
+    rays = (view[:3, :3].double().T @ torch.linalg.inv(K.double()) @ pixels.T).T
+    return (torch.nn.functional.normalize(rays, dim=-1) if unit else rays).reshape(h, w, 3)
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+@pytest.mark.parametrize("unit", [False, True])
+def test_float32_rays_of_the_warp_launch_are_the_pinhole_rays(device, jitter, unit):
+    """float32 with no gradient asked of the camera: the rays of one Warp launch
+    (warpsky.ops.rays), R^T K^-1 [x + u, y + v, 1] of a general pinhole (skew, fx != fy, off
+    centre, K[2, 2] != 1) to float32 rounding, at pixel centres or the generator's draws (the
+    same draws as the torch formula's), on each device."""
+    K = torch.tensor([[40.0, 1.5, 13.0], [0.0, 35.0, 6.0], [0.0, 0.0, 1.0]]) * 1.25  # a scaled K: the same camera
+    view = torch.eye(4)
+    view[:3, :3] = quat_to_rotation(torch.tensor([[0.8, 0.3, -1.1, 0.7]]))[0]
+    view[:3, 3] = torch.tensor([0.4, -2.0, 5.0])
+    K, view = K.to(device), view.to(device)
+    w, h = 9, 5
+    gen = lambda: torch.Generator(device).manual_seed(4)  # noqa: E731
+    d = pixel_ray_directions(view, K, w, h, jitter=jitter, generator=gen() if jitter else None, unit=unit)
+    uv = torch.rand(h * w, 2, generator=gen(), device=device) if jitter else torch.full((h * w, 2), 0.5)
+    assert d.shape == (h, w, 3) and d.dtype == torch.float32 and d.device.type == device.type
+    expected = _expected_rays(view.cpu(), K.cpu(), w, h, uv.cpu(), unit)
+    torch.testing.assert_close(d.cpu().double(), expected, rtol=1e-6, atol=1e-6)
+
+
+def test_rays_stay_differentiable_in_the_camera():
+    """A camera in an autograd graph (pose refinement) takes the torch formula: the rays'
+    gradient reaches viewmat, equal to the float64 formula's."""
+    K = _intrinsics(9.0, 3.5, 2.0)
+    view = torch.eye(4)
+    view[:3, :3] = quat_to_rotation(torch.tensor([[0.3, -0.5, 0.9, 0.2]]))[0]
+    weights = torch.rand(4, 7, 3, generator=torch.Generator().manual_seed(1))
+    grads = []
+    for dtype in (torch.float32, torch.float64):
+        v = view.to(dtype).detach().clone().requires_grad_(True)
+        (pixel_ray_directions(v, K.to(dtype), 7, 4) * weights.to(dtype)).sum().backward()
+        grads.append(v.grad)
+    assert grads[0].abs().sum() > 0
+    torch.testing.assert_close(grads[0].double(), grads[1], rtol=1e-5, atol=1e-6)
+
+
 def test_bad_loss_inputs_raise():
     img = torch.zeros(4, 4, 3)
     with pytest.raises(ValueError, match="mask"):

@@ -8,6 +8,8 @@ import functools
 import torch
 from torch import nn
 
+from warpsky.ops.rays import pixel_rays
+
 
 def compose_sky(rgb: torch.Tensor, alpha: torch.Tensor, sky: torch.Tensor) -> torch.Tensor:
     """rgb + (1 - alpha) * sky: premultiplied Gaussian colour [..., H, W, 3] (the rasteriser's
@@ -69,6 +71,11 @@ def pixel_ray_directions(
     (x + 0.5, y + 0.5), or, with ``jitter``, at (x + U, y + U) with U uniform in [0, 1) drawn from
     ``generator`` (which must live on ``viewmat``'s device). Directions are in the device and
     dtype of ``viewmat``.
+
+    float32 with no gradient asked of the camera (training's sky rays, renders): one Warp launch
+    (:func:`warpsky.ops.rays.pixel_rays`) after the jitter's draws, the same rays to float32
+    rounding; else (float64, or ``viewmat`` or ``K`` in an autograd graph, as under pose
+    refinement) the torch formula below, differentiable.
     """
     if viewmat.shape != (4, 4):
         raise ValueError(f"viewmat must be [4, 4], got {tuple(viewmat.shape)}")
@@ -77,12 +84,15 @@ def pixel_ray_directions(
     if int(width) < 1 or int(height) < 1:
         raise ValueError(f"width and height must be >= 1, got {width} x {height}")
     dev, dt, w, h = viewmat.device, viewmat.dtype, int(width), int(height)
+    offset = torch.rand(h * w, 2, generator=generator, device=dev, dtype=dt) if jitter else None
+    tracked = torch.is_grad_enabled() and (viewmat.requires_grad or K.requires_grad)
+    if dt == torch.float32 and K.dtype == torch.float32 and K.device == dev and not tracked:
+        return pixel_rays(viewmat, K, w, h, offset, unit)
     # row vectors: d_world = R^T K^-1 [u, v, 1] is [u, v, 1] @ (K^-T R), and K^-T R solves the
     # lower-triangular K^T X = R: one small solve, which (unlike torch.linalg.inv) never waits
     # for a CUDA device to check its result
     to_world = torch.linalg.solve_triangular(K.to(dt).T, viewmat[:3, :3], upper=False)
     if jitter:  # [x + U, y + U, 1] @ to_world as [x, y, 1] @ to_world + [U, U] @ to_world[:2]: 2 ops, not 3
-        offset = torch.rand(h * w, 2, generator=generator, device=dev, dtype=dt)
         corners = _pixel_points(w, h, dev, dt, 0.0).view(h * w, 3)
         rays = torch.addmm(corners @ to_world, offset, to_world[:2]).view(h, w, 3)
     else:

@@ -1,0 +1,42 @@
+"""Pixel ray directions in one Warp launch (``warpsky.kernels.camera.pixel_rays_kernel``), for
+:func:`warpsky.models.pixel_ray_directions` where no gradient is asked of the camera.
+
+The torch formula there takes about six ops (a triangular solve among them, which on CUDA alone
+costs more host time than this launch: about 0.6 ms a call against ... on an H200's host,
+docs/benchmarks.md); a training step draws the rays twice (the sky colour match's and the sky
+pass's)."""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+import warp as wp
+
+from warpsky.kernels.camera import pixel_rays_kernel
+
+from .interop import on_stream, to_warp, warp_device
+
+
+@functools.lru_cache(maxsize=8)
+def _no_offsets(device: torch.device) -> torch.Tensor:
+    """A one-element [1, 2] float32 tensor on ``device``: the kernel's unread offsets argument."""
+    return torch.zeros(1, 2, device=device)
+
+
+def pixel_rays(viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
+               offsets: torch.Tensor | None = None, unit: bool = True) -> torch.Tensor:
+    """World ray directions [height, width, 3] float32 (not differentiable) of the camera
+    ``viewmat`` [4, 4] (world-to-camera) with intrinsics ``K`` [3, 3] (upper triangular, in
+    pixels), both float32 on one device: through each pixel's centre, or through (x, y) +
+    ``offsets`` [height * width, 2] (row-major pixels, in pixels); unit length where ``unit``.
+    The arguments are :func:`warpsky.models.pixel_ray_directions`'s, checked there."""
+    dev, w, h = viewmat.device, int(width), int(height)
+    rays = torch.empty(h * w, 3, device=dev)
+    jittered = offsets is not None
+    with on_stream(dev):
+        wp.launch(pixel_rays_kernel, dim=h * w,
+                  inputs=[to_warp(viewmat, wp.mat44), to_warp(K, wp.mat33),
+                          to_warp(offsets if jittered else _no_offsets(dev), wp.vec2), int(jittered), w, int(unit)],
+                  outputs=[to_warp(rays, wp.vec3)], device=warp_device(dev))
+    return rays.view(h, w, 3)
