@@ -16,8 +16,9 @@ wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
 
+@functools.cache
 def warp_device(device: torch.device) -> wp.context.Device:
-    """The Warp device of a torch device ("cpu" or "cuda:N")."""
+    """The Warp device of a torch device ("cpu" or "cuda:N"), looked up once per device."""
     return wp.device_from_torch(device)
 
 
@@ -172,12 +173,15 @@ _streams: dict[tuple[int, int], wp.Stream] = {}
 def _warp_stream(device: torch.device) -> wp.Stream:
     """Warp's handle of torch's current stream on ``device``, made once per stream: making one
     registers the stream with Warp and dropping it unregisters it, which every launch would
-    otherwise pay for."""
-    stream = torch.cuda.current_stream(device)
-    key = (stream.device_index, stream.cuda_stream)
-    if key not in _streams:
-        _streams[key] = wp.stream_from_torch(stream)
-    return _streams[key]
+    otherwise pay for. The stream is found by its raw handle, without the ``torch.cuda.Stream``
+    object that ``torch.cuda.current_stream`` builds (a few times the cost of the rest of a
+    call)."""
+    index = device.index if device.index is not None else torch.cuda.current_device()
+    key = (index, torch._C._cuda_getCurrentRawStream(index))
+    stream = _streams.get(key)
+    if stream is None:
+        stream = _streams[key] = wp.stream_from_torch(torch.cuda.current_stream(index))
+    return stream
 
 
 @contextlib.contextmanager
