@@ -170,31 +170,20 @@ class _CubemapLookup(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
         directions, cubemap, out = ctx.saved_tensors
-        # the adjoint writes a directions' gradient either way: where none is asked (the sky
-        # rays of training), into scratch that nobody reads, with no zero fill
+        # where no directions' gradient is asked (the sky rays of training), its adjoint array
+        # is null, which Warp's generated adjoint skips (no writes, no zero fill)
         wanted = ctx.needs_input_grad[0]
-        grad_dirs = torch.zeros_like(directions) if wanted else _scratch(directions.device, directions.shape[0])
+        grad_dirs = torch.zeros_like(directions) if wanted else None
         grad_cube = torch.zeros_like(cubemap)  # in the cubemap's layout where it is dense, else contiguous
         if out.numel():
             # the kernel's generated adjoint (straight-line code, warpsky.kernels.cubemap), which
-            # accumulates into grad_cube and grad_dirs (zeroed, or the unread scratch)
+            # accumulates into grad_cube (and grad_dirs where asked)
+            adj_dirs = to_warp(grad_dirs, wp.vec3) if wanted else None
             with on_stream(out.device):
                 wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=_views(directions, cubemap),
-                          outputs=[to_warp(out)], adj_inputs=_views(grad_dirs, grad_cube),
+                          outputs=[to_warp(out)], adj_inputs=[adj_dirs, to_warp(grad_cube, wp.float32, strided=True)],
                           adj_outputs=[to_warp(grad_out)], adjoint=True, device=warp_device(out.device))
-        return grad_dirs if wanted else None, grad_cube
-
-
-_scratches: dict[torch.device, torch.Tensor] = {}
-
-
-def _scratch(device: torch.device, rows: int) -> torch.Tensor:
-    """[rows, 3] float32 of a buffer kept per device (grown when too small), never read: where a
-    kernel must write a result that no one asked for."""
-    buf = _scratches.get(device)
-    if buf is None or buf.shape[0] < rows:
-        buf = _scratches[device] = torch.empty(max(rows, 1), 3, device=device)
-    return buf[:rows]
+        return grad_dirs, grad_cube
 
 
 def _views(directions: torch.Tensor, cubemap: torch.Tensor) -> list:
