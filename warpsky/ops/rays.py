@@ -1,10 +1,10 @@
 """Pixel ray directions in one Warp launch (``warpsky.kernels.camera.pixel_rays_kernel``), for
 :func:`warpsky.models.pixel_ray_directions` where no gradient is asked of the camera.
 
-The torch formula there takes about six ops (a triangular solve among them, which on CUDA alone
-costs more host time than this launch: about 0.6 ms a call against ... on an H200's host,
-docs/benchmarks.md); a training step draws the rays twice (the sky colour match's and the sky
-pass's)."""
+The torch formula there takes about six ops, a triangular solve among them: 0.59 ms of host time
+a call on an H200's host, where a Warp launch with two array views costs about 34 us (an H100's
+host); a method step draws the rays twice (the sky colour match's and the sky pass's). In-process
+A/B on an H100, 2026-12-25: the method's step 7-8 % shorter (docs/benchmarks.md, seventh round)."""
 
 from __future__ import annotations
 
