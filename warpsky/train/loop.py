@@ -15,7 +15,11 @@ One step (:meth:`Trainer.train_step`):
    (without a sky module: over the learned background colour,
    :class:`~warpsky.models.LearnedBackground`);
 4. losses (:func:`warpsky.losses.sky_aware_loss`) divided by the batch size, backward (the
-   gradients add up to those of the batch mean);
+   gradients add up to those of the batch mean), run on this thread
+   (``torch.autograd.set_multithreading_enabled(False)``), not handed to torch's CUDA worker
+   thread: the hand-off and the worker's own ops cost the host more than the backward's ops
+   here (in-process A/B on an H200, 2026-12-25: steps 11-13 % shorter for the baseline, 4-11 %
+   for the method; docs/benchmarks.md, seventh round);
 
 then (gradients and loss terms summed over the processes) one Adam step per parameter, one
 for the networks and one for the pose corrections (when refined), then the density-control
@@ -287,7 +291,8 @@ class Trainer:
             info = out["meta"]
             info.update(width=v["width"], height=v["height"], n_cameras=t.batch_size)
             self.strategy.step_pre_backward(model.params, self.optimizers, self.strategy_state, self.step, info)
-            terms["total"].backward(self.loss_seed)
+            with torch.autograd.set_multithreading_enabled(False):  # on this thread (module doc, step 4)
+                terms["total"].backward(self.loss_seed)
             infos.append(info)
             measured = [x.detach() for x in terms.values()]
             if psnr:
