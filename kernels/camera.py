@@ -69,7 +69,7 @@ def pixel_rays_kernel(
 ):
     """rays[p] = :func:`pixel_ray` through pixel p = y width + x (row y, column x) at (x + 0.5,
     y + 0.5), or with ``jittered`` at (x, y) + offsets[p]; unit length where ``unit``. Launch
-    with dim = width * height (``offsets`` any one-element array when not ``jittered``)."""
+    with dim = width * height (``offsets`` is not read when not ``jittered``: may be null)."""
     p = wp.tid()
     x = float(p % width)
     y = float(p / width)

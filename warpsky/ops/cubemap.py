@@ -178,19 +178,18 @@ class _CubemapLookup(torch.autograd.Function):
         if out.numel():
             # the kernel's generated adjoint (straight-line code, warpsky.kernels.cubemap), which
             # accumulates into grad_cube (and grad_dirs where asked)
-            adj_dirs = to_warp(grad_dirs, wp.vec3) if wanted else None
             with on_stream(out.device):
                 wp.launch(cubemap_lookup_kernel, dim=out.shape, inputs=_views(directions, cubemap),
-                          outputs=[to_warp(out)], adj_inputs=[adj_dirs, to_warp(grad_cube, wp.float32, strided=True)],
+                          outputs=[to_warp(out)], adj_inputs=_views(grad_dirs, grad_cube),
                           adj_outputs=[to_warp(grad_out)], adjoint=True, device=warp_device(out.device))
         return grad_dirs, grad_cube
 
 
-def _views(directions: torch.Tensor, cubemap: torch.Tensor) -> list:
+def _views(directions: torch.Tensor | None, cubemap: torch.Tensor) -> list:
     """The kernel's Warp views (descriptors, :func:`~warpsky.ops.interop.to_warp`) of directions
-    [P] vec3 and a cubemap [6, C, L, L] with its strides (which the kernel indexes through;
-    contiguous where Warp cannot view them)."""
-    return [to_warp(directions, wp.vec3), to_warp(cubemap, wp.float32, strided=True)]
+    [P] vec3 (None: a null array) and a cubemap [6, C, L, L] with its strides (which the kernel
+    indexes through; contiguous where Warp cannot view them)."""
+    return [to_warp(directions, wp.vec3) if directions is not None else None, to_warp(cubemap, wp.float32, strided=True)]
 
 
 def cubemap_lookup(directions: torch.Tensor, cubemap: torch.Tensor, validate: bool = True) -> torch.Tensor:

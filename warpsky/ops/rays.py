@@ -8,20 +8,12 @@ A/B on an H100, 2026-12-25: the method's step 7-8 % shorter (docs/benchmarks.md,
 
 from __future__ import annotations
 
-import functools
-
 import torch
 import warp as wp
 
 from warpsky.kernels.camera import pixel_rays_kernel
 
 from .interop import on_stream, to_warp, warp_device
-
-
-@functools.lru_cache(maxsize=8)
-def _no_offsets(device: torch.device) -> torch.Tensor:
-    """A one-element [1, 2] float32 tensor on ``device``: the kernel's unread offsets argument."""
-    return torch.zeros(1, 2, device=device)
 
 
 def pixel_rays(viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
@@ -34,9 +26,9 @@ def pixel_rays(viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
     dev, w, h = viewmat.device, int(width), int(height)
     rays = torch.empty(h * w, 3, device=dev)
     jittered = offsets is not None
-    with on_stream(dev):
+    with on_stream(dev):  # no offsets: a null array, which the kernel does not read
         wp.launch(pixel_rays_kernel, dim=h * w,
                   inputs=[to_warp(viewmat, wp.mat44), to_warp(K, wp.mat33),
-                          to_warp(offsets if jittered else _no_offsets(dev), wp.vec2), int(jittered), w, int(unit)],
+                          to_warp(offsets, wp.vec2) if jittered else None, int(jittered), w, int(unit)],
                   outputs=[to_warp(rays, wp.vec3)], device=warp_device(dev))
     return rays.view(h, w, 3)
