@@ -209,6 +209,46 @@ def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
             assert err <= 1e-10, f"{name} after step {step}: max abs diff {err:.3g}"
 
 
+def _reachable(node) -> list:
+    """Every autograd node reachable from ``node`` (itself included)."""
+    seen, todo = [], [node]
+    while todo:
+        n = todo.pop()
+        if n is None or any(n is m for m in seen):
+            continue
+        seen.append(n)
+        todo.extend(f for f, _ in n.next_functions)
+    return seen
+
+
+@needs_cuda
+def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
+    """The graphed neural sky (GraphedModule): no parameter of it is an input of the replay's
+    autograd graph (no AccumulateGrad node of one is reachable from the output), yet after the
+    backward each holds the eager module's gradient to 1e-10 (float64), and a parameter whose
+    .grad was already set (as a parameter the step also uses outside the graph) gets the graph's
+    gradient added to it."""
+    torch.manual_seed(0)
+    model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
+    eager = copy.deepcopy(model)
+    sky = capture_parts(model)["sky"]
+    like = dict(device="cuda", dtype=torch.float64)
+    l_s = torch.randn(1, 16, **like, requires_grad=True)
+    weight = torch.randn(1, 6, 4, 16, 16, **like)
+    cube = sky(l_s)
+    leaves = [n.variable for n in _reachable(cube.grad_fn) if type(n).__name__ == "AccumulateGrad"]
+    assert len(leaves) == 1 and leaves[0] is l_s
+    first = next(model.sky.parameters())
+    first.grad = torch.ones_like(first)
+    (cube * weight).sum().backward()
+    (eager.sky(l_s.detach()) * weight).sum().backward()
+    pairs = list(zip(model.sky.named_parameters(), eager.sky.parameters()))
+    assert len(pairs) > 4 and all(p.grad is not None for (_, p), _ in pairs)
+    for (name, p), q in pairs:
+        expected = q.grad + (1.0 if p is first else 0.0)
+        torch.testing.assert_close(p.grad, expected, rtol=1e-10, atol=1e-10, msg=name)
+
+
 @needs_cuda
 def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     """MLPGraphs captured at 5,000 Gaussians, through four Adam steps, against an eager copy, in

@@ -5,26 +5,27 @@ ms of kernels (docs/benchmarks.md). Three of its parts run on inputs of one size
 or can be made to (the fourth, the appearance MLP, below): the two photo encoders ((masked
 photo, mask) -> l_s, l_b [1, E]), the neural sky (l_s [1, E] -> C_sky [1, 6, 3, L, L]) and the
 fine sky encoder ((l_s, C_sky) -> l_sf [1, E + code]). :func:`capture_parts` captures each
-once, forward and backward, with torch's :func:`torch.cuda.make_graphed_callables`; a step then
-replays one graph where eager PyTorch launched each of their ops (about 57 of the step's compute
-ops for the sky parts, about 45 for the encoders: the matrix products, activations, convolutions
-and their backward; docs/benchmarks.md).
+once, forward and backward (:class:`GraphedModule`: torch's graph capture, with the parameters'
+gradients put into their ``.grad`` by the backward rather than through autograd nodes); a step
+then replays one graph where eager PyTorch launched each of their ops (about 57 of the step's
+compute ops for the sky parts, about 45 for the encoders: the matrix products, activations,
+convolutions and their backward; docs/benchmarks.md).
 
 The encoders' input changes size from step to step (the photo's aspect and, with
 ``TrainConfig.appearance_crop``, the window read), so their graph runs on inputs zero-padded to
 ``input_size`` x ``input_size``, the valid size given as a device tensor
 (:meth:`PhotoEncoder.embed <warpsky.models.encoders.PhotoEncoder.embed>`, the same values as the
 unpadded input to float rounding); the mask multiply and the resize stay eager (no gradient
-flows into the photo). The appearance MLP's rows are the Gaussians, whose number changes at
+flows into the photo), both encoders' at once. The appearance MLP's rows are the Gaussians, whose number changes at
 every refine: its graph (:class:`MLPGraphs`) is captured once the refines are over.
 
 What keeps a replay right (tests/test_graphs.py checks values and gradients against the eager
 modules on CUDA, over optimiser steps):
 
 - **One replay of each graph between two optimiser steps.** A graphed backward hands autograd
-  its static gradient buffers, which the next replay overwrites (torch's documented behaviour;
-  pytorch/pytorch issue 181723), so two replays before an optimiser step would lose the first
-  one's gradients. The trainer captures only where a process renders one photo a step, and
+  and the parameters its static gradient buffers, which the next replay overwrites (as torch's
+  own graphed callables do; pytorch/pytorch issue 181723), so two replays before an optimiser
+  step would lose the first one's gradients. The trainer captures only where a process renders one photo a step, and
   clears the gradients (``set_to_none``) after each step.
 - **Only in the training step.** The outputs are static buffers too, overwritten by the next
   replay, so :meth:`SkyAwareModel.parts <warpsky.models.SkyAwareModel.parts>` routes the calls to
@@ -45,6 +46,106 @@ from torch import nn
 from warpsky.models import SkyAwareModel
 
 
+def _as_tuple(x) -> tuple:
+    return x if isinstance(x, tuple) else (x,)
+
+
+class GraphedModule:
+    """``module``'s forward and backward captured as two CUDA graphs in a private memory pool,
+    with ``samples`` (a tuple of tensors; those with ``requires_grad`` get gradients) giving the
+    inputs' shapes: call it with inputs of those shapes (copied into the graph's static inputs
+    unless they are those tensors) for the outputs (a tensor, or a tuple as the module returns),
+    differentiable in the inputs that require gradients.
+
+    Where torch's ``make_graphed_callables`` makes the parameters inputs of the replayed
+    ``autograd.Function`` (one ``AccumulateGrad`` node each in every backward, made during the
+    capture on the capture's stream, so each also waits on an event: the 50 network parameters
+    took about 0.7 ms of a method step's profiled host time on an H100, 2026-12-25), the
+    backward here puts the parameters' gradients straight into their ``.grad``: the graph's
+    buffer itself where ``.grad`` is None, else added to it (a parameter that the step also
+    uses outside the graph, as the TV loss reads the sky's texels). Those buffers belong to the
+    graph, so as with torch's graphs the rules of the module doc hold: one replay between two
+    optimiser steps, and the gradients cleared (set to None) after each."""
+
+    def __init__(self, module: nn.Module, samples: tuple[torch.Tensor, ...], warmup: int = 3):
+        self.params = tuple(p for p in module.parameters() if p.requires_grad)
+        self.inputs = tuple(s.detach().clone().requires_grad_(s.requires_grad) for s in samples)
+        self.grad_inputs = tuple(i for i, x in enumerate(self.inputs) if x.requires_grad)
+        wrt = [self.inputs[i] for i in self.grad_inputs] + list(self.params)
+        side = torch.cuda.Stream(self.inputs[0].device)
+        side.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(side):  # warm-ups off the capture (cuDNN's and cuBLAS's set-up)
+            for _ in range(warmup):
+                outs = [o for o in _as_tuple(module(*self.inputs)) if o.requires_grad]
+                torch.autograd.grad(outs, wrt, [torch.ones_like(o) for o in outs], allow_unused=True)
+        torch.cuda.current_stream().wait_stream(side)
+        self.forward_graph, self.backward_graph = torch.cuda.CUDAGraph(), torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self.forward_graph):
+            result = module(*self.inputs)
+        self.single = not isinstance(result, tuple)
+        outs = _as_tuple(result)
+        self.grad_outputs_of = tuple(i for i, o in enumerate(outs) if o.requires_grad)
+        self.grad_outputs = tuple(torch.empty_like(outs[i]) for i in self.grad_outputs_of)
+        with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool()):
+            grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
+                                        allow_unused=True)
+        self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
+        self.input_grads = grads[:len(self.grad_inputs)]
+        self.param_grads = grads[len(self.grad_inputs):]
+
+    def __call__(self, *inputs: torch.Tensor):
+        outs = _Replay.apply(self, *inputs)
+        return outs[0] if self.single else outs
+
+    def deliver(self) -> None:
+        """Put the backward graph's parameter gradients into the parameters' ``.grad``."""
+        for p, g in zip(self.params, self.param_grads):
+            if g is None:
+                continue
+            if p.grad is None:
+                p.grad = g
+            else:
+                p.grad.add_(g)
+
+
+class _Replay(torch.autograd.Function):
+    """One replay of a :class:`GraphedModule`'s forward graph; its backward replays the backward
+    graph and delivers the parameters' gradients (no parameter is an input of this node)."""
+
+    @staticmethod
+    def forward(ctx, graphed: GraphedModule, *inputs: torch.Tensor):
+        for static, x in zip(graphed.inputs, inputs):
+            if static.data_ptr() != x.data_ptr():
+                static.copy_(x)
+        graphed.forward_graph.replay()
+        ctx.graphed = graphed
+        outs = tuple(o.detach() for o in graphed.outputs)  # new tensors on the static buffers
+        ctx.mark_non_differentiable(*(o for i, o in enumerate(outs) if i not in graphed.grad_outputs_of))
+        return outs
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, *grads: torch.Tensor):
+        graphed = ctx.graphed
+        for static, i in zip(graphed.grad_outputs, graphed.grad_outputs_of):
+            if grads[i] is None:
+                static.zero_()
+            elif static.data_ptr() != grads[i].data_ptr():
+                static.copy_(grads[i])
+        graphed.backward_graph.replay()
+        graphed.deliver()
+        out = [None] * len(graphed.inputs)
+        for i, g in zip(graphed.grad_inputs, graphed.input_grads):
+            out[i] = g.detach() if g is not None else None
+        return (None, *out)
+
+
+def graph_module(module: nn.Module, samples: tuple[torch.Tensor, ...], num_warmup_iters: int = 3) -> GraphedModule:
+    """:class:`GraphedModule` of ``module`` on ``samples`` (the capture function of
+    :class:`MLPGraphs` and :func:`capture_parts`)."""
+    return GraphedModule(module, samples, num_warmup_iters)
+
+
 class _Call(nn.Module):
     """Calls ``part`` (registered, so its parameters are this module's): torch patches this
     wrapper's ``forward`` with the graph, so the part itself stays eager for everyone else."""
@@ -58,23 +159,24 @@ class _Call(nn.Module):
 
 
 class _PaddedEncoders(nn.Module):
-    """The sky and building photo encoders on inputs zero-padded to a fixed size, ``valid`` [2]
-    (h, w) their size before the padding: (x_sky, x_static [1, 3, S, S], valid) -> (l_s, l_b)."""
+    """The sky and building photo encoders on their inputs stacked and zero-padded to a fixed
+    size, ``valid`` [2] (h, w) their size before the padding: (x [2, 3, S, S]: the sky
+    encoder's input, then the building encoder's; valid) -> (l_s, l_b)."""
 
     def __init__(self, sky_encoder: nn.Module, building_encoder: nn.Module):
         super().__init__()
         self.sky_encoder, self.building_encoder = sky_encoder, building_encoder
 
-    def forward(self, x_sky: torch.Tensor, x_static: torch.Tensor,
-                valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.sky_encoder.embed(x_sky, valid), self.building_encoder.embed(x_static, valid)
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.sky_encoder.embed(x[:1], valid), self.building_encoder.embed(x[1:], valid)
 
 
 class _EncodersCall:
     """(photo [1, 3, H, W], sky_mask, static_mask [1, 1, H, W]) -> (l_s, l_b) [1, E] through the
-    encoders' graph ``graphed`` (of :class:`_PaddedEncoders`): each encoder's input prepared eager
-    (mask, resize to the longer side ``size``), zero-padded to ``size`` x ``size``; the valid
-    sizes' device tensors made once per size."""
+    encoders' graph ``graphed`` (of :class:`_PaddedEncoders`): both encoders' inputs prepared
+    eager in one go (the photo under both masks, resized to the longer side ``size``: the
+    resize is per image, so the same values as one encoder's at a time), zero-padded to
+    ``size`` x ``size``; the valid sizes' device tensors made once per size."""
 
     def __init__(self, graphed: Callable, networks: SkyAwareModel):
         self.graphed, self.networks = graphed, networks
@@ -83,14 +185,12 @@ class _EncodersCall:
 
     def __call__(self, photo: torch.Tensor, sky_mask: torch.Tensor,
                  static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x_sky = self.networks.sky_encoder.prepare(photo, sky_mask)
-        x_static = self.networks.building_encoder.prepare(photo, static_mask)
-        h, w = x_sky.shape[-2:]
+        x = self.networks.sky_encoder.prepare(photo, torch.cat([sky_mask, static_mask]))  # [2, 3, h, w]
+        h, w = x.shape[-2:]
         valid = self._valid.get((h, w))
         if valid is None:
             valid = self._valid[h, w] = torch.tensor([h, w], device=photo.device)
-        pad = (0, self.size - w, 0, self.size - h)
-        return self.graphed(F.pad(x_sky, pad), F.pad(x_static, pad), valid)
+        return self.graphed(F.pad(x, (0, self.size - w, 0, self.size - h)), valid)
 
 
 def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callable]:
@@ -112,8 +212,7 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
         size = networks.sky_encoder.input_size
         names.append("encoders")
         parts.append(_PaddedEncoders(networks.sky_encoder, networks.building_encoder))
-        samples.append((torch.zeros(1, 3, size, size, **like), torch.zeros(1, 3, size, size, **like),
-                        torch.tensor([size, size], device=weight.device)))
+        samples.append((torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device)))
     # l_s has a gradient exactly when photo encoders make it (without them it is [1, 0] zeros)
     grad = networks.photo_encoders
     if networks.sky is not None:
@@ -127,11 +226,7 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
         samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),
                         torch.full((1, 6, 3, L, L), 0.5, **like, requires_grad=True)))
     mlp = {"appearance_mlp": MLPGraphs(networks.appearance_mlp)} if networks.appearance_mlp is not None else {}
-    if not parts:
-        return mlp
-    # one pool for all, captured in the order a step calls them (encoders, sky, fine encoder)
-    graphed = dict(zip(names, torch.cuda.make_graphed_callables(tuple(parts), tuple(samples),
-                                                                num_warmup_iters=warmup)))
+    graphed = {name: graph_module(part, sample, warmup) for name, part, sample in zip(names, parts, samples)}
     if "encoders" in graphed:
         graphed["encoders"] = _EncodersCall(graphed["encoders"], networks)
     return {**graphed, **mlp}
@@ -161,10 +256,10 @@ class MLPGraphs:
     one capture a run. Graphs captured at each new count, tried first (rows padded to buckets),
     kept every dropped graph's memory (the method's 1,000-step run peaked at 1,644 MB against 763
     without them, H200, 2026-12-25 02:40 UTC; a collection did not free them), which a single
-    graph of the step's own activations does not. ``capture_fn``: torch's
-    ``make_graphed_callables`` (a stand-in lets the CPU tests follow the routing)."""
+    graph of the step's own activations does not. ``capture_fn``: :func:`graph_module` (a
+    stand-in lets the CPU tests follow the routing)."""
 
-    def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = torch.cuda.make_graphed_callables):
+    def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = graph_module):
         self.mlp, self.warmup, self.capture_fn = mlp, warmup, capture_fn
         self._graph: Callable | None = None
         self.rows: int | None = None  # N of the graph
