@@ -407,6 +407,27 @@ def test_sky_colour_match_gives_the_photos_sky_mean_along_its_rays():
         m(photo, sky, static, sky_rays=rays[:, :5])
 
 
+def test_sky_colour_match_of_a_window_keeps_the_sky_of_the_whole_view():
+    """Photos that are columns of their views (sky_rays of the whole view, ``columns``): the
+    match (gain, level) is that of the window's photo against the sky along the window's rays,
+    and ``sky_seen`` is the gained sky along every ray of the view (the gained cubemap's lookup,
+    to float rounding), differentiable in the sky MLP; rays of the wrong width are refused."""
+    m = small()
+    photo, sky, static = inputs(h=20, w=30)
+    rays = camera_rays(20, 30)[None]
+    cols = slice(7, 19)
+    window = m(photo[..., cols], sky[..., cols], static[..., cols], sky_rays=rays, columns=cols)
+    alone = m(photo[..., cols], sky[..., cols], static[..., cols], sky_rays=rays[:, :, cols])
+    torch.testing.assert_close(window.sky_gain, alone.sky_gain, rtol=0, atol=0)
+    torch.testing.assert_close(window.sky_level, alone.sky_level, rtol=0, atol=0)
+    assert alone.sky_seen.shape == (1, 20, 12, 3) and window.sky_seen.shape == (1, 20, 30, 3)
+    torch.testing.assert_close(window.sky_seen[0], m.sky_colors(rays[0], window), rtol=1e-6, atol=1e-6)
+    assert window.sky_seen.requires_grad
+    assert m(photo, sky, static).sky_seen is None
+    with pytest.raises(ValueError, match="sky_rays must be"):
+        m(photo[..., cols], sky[..., cols], static[..., cols], sky_rays=rays[:, :, :15], columns=cols)
+
+
 def test_affine_colors_move_every_rendered_colour_by_gain_and_offset():
     from warpsky.models.appearance import affine_colors
 

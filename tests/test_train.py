@@ -12,6 +12,7 @@ from warpsky.data.scene import SceneError
 from warpsky.eval import evaluate_views
 from warpsky.metrics import summarize
 from warpsky.model import scene_extent
+from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.run_folder import RUN_VERSION, RunFolderError, open_scene
 from warpsky.train.driver import train
 from warpsky.train.gaussians import exponential_lr, init_gaussians, nearest_neighbour_distance
@@ -140,6 +141,49 @@ def test_appearance_crop_reads_a_seeded_window_of_columns(synth_scene, monkeypat
     assert off._appearance_columns(width, 0) == slice(None)
     with pytest.raises(ValueError, match="appearance_crop must be in"):
         TrainConfig(appearance_crop=0.0)
+
+
+@pytest.mark.parametrize("lr_pose", [0.0, 1e-3])
+def test_a_method_step_looks_the_sky_up_once_along_its_jittered_rays(synth_scene, monkeypatch, lr_pose):
+    """A method step (appearance_crop 0.5: the match reads a window) looks the sky up once, along
+    a jittered ray through every pixel of the view, and the image it trains is the render's
+    Gaussians over the gained cubemap's lookup along those rays (to float rounding: the gain
+    applied after the lookup). Under pose refinement the render's rays are the corrected
+    camera's: two lookups, the match's along the pixel centres of the photo's camera."""
+    import warpsky.model
+    import warpsky.models
+
+    cfg = preset("fast").replace(iterations=6, max_side=32, appearance_crop=0.5, lr_pose=lr_pose)
+    trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+    trainer.train_step()
+    looked, composed, apps = [], [], []
+    for module in (warpsky.models, warpsky.model):
+        lookup = module.cubemap_lookup
+        monkeypatch.setattr(module, "cubemap_lookup",
+                            lambda d, c, lookup=lookup, **kw: looked.append(d.detach().clone()) or lookup(d, c, **kw))
+    compose = warpsky.model.compose_sky
+    monkeypatch.setattr(warpsky.model, "compose_sky",
+                        lambda *a: composed.append([t.detach().clone() for t in a]) or compose(*a))
+    read = trainer.model.view_appearance
+    monkeypatch.setattr(trainer.model, "view_appearance",
+                        lambda v, **kw: apps.append((v, read(v, **kw))) or apps[-1][1])
+    trainer.train_step()
+    (v, app), = apps
+    h, w = v["height"], v["width"]
+    (_, _, sky), = composed
+    if lr_pose == 0:
+        (rays,) = looked
+        assert rays.shape == (h * w, 3)
+        centres = warpsky.models.pixel_ray_directions(v["viewmat"], v["K"], w, h, unit=False).reshape(-1, 3)
+        unit = lambda d: torch.nn.functional.normalize(d, dim=-1)  # noqa: E731
+        assert not torch.allclose(unit(rays), unit(centres))  # jittered
+        gained = cubemap_lookup(rays, app.sky_cubemap[0].detach())  # warpsky.ops' own, not the one counted
+        torch.testing.assert_close(sky, gained.reshape(h, w, 3), rtol=1e-5, atol=1e-6)
+    else:
+        match, render = looked
+        centres = warpsky.models.pixel_ray_directions(v["viewmat"], v["K"], w, h, unit=False).reshape(-1, 3)
+        torch.testing.assert_close(match, centres, rtol=0, atol=0)
+        assert render.shape == (h * w, 3) and not torch.allclose(render, match)
 
 
 def test_gaussian_initialisation():

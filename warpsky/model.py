@@ -110,15 +110,18 @@ class Baked:
     background: torch.Tensor | None = None
 
     def render(self, camera: dict, sky: bool = True, *, jitter: bool = False, generator: torch.Generator | None = None,
-               absgrad: bool = False) -> dict:
+               absgrad: bool = False, behind: torch.Tensor | None = None) -> dict:
         """Render ``camera`` (module doc): ``image`` [H,W,3] composed over the sky cubemap or the
         background colour (``sky=False`` or neither: the premultiplied Gaussian colour over
         black), ``rgb`` [H,W,3] the premultiplied Gaussian colour alone, ``alpha`` [H,W,1]
         accumulated opacity, ``meta`` of :func:`warpsky.rasterize`.
 
         ``jitter`` draws each pixel's sky ray through a uniform point of the pixel (from
-        ``generator``, training); ``absgrad`` as in rasterize. No input value checks (no host
-        syncs): the cubemap is the sky MLP's or was checked where it was read."""
+        ``generator``, training); ``absgrad`` as in rasterize. ``behind`` [H,W,3]: the sky
+        colour behind each pixel, already looked up along this camera's rays (a view's
+        :attr:`Appearance.sky_seen <warpsky.models.Appearance.sky_seen>`), composed over in
+        place of a lookup (``jitter`` and ``generator`` then unused). No input value checks
+        (no host syncs): the cubemap is the sky MLP's or was checked where it was read."""
         w, h = int(camera["width"]), int(camera["height"])
         means, quats, colors, sh_degree, viewmat = self.means, self.quats, self.sh, self.sh_degree, camera["viewmat"]
         if "pose_delta" in camera:  # the scene moved so that the photo's camera sees it as the corrected one does
@@ -130,6 +133,8 @@ class Baked:
         )
         if not sky or (self.sky is None and self.background is None):
             image = rgb
+        elif behind is not None:
+            image = compose_sky(rgb, alpha, behind)
         elif self.sky is None:
             image = compose_sky(rgb, alpha, self.background.expand_as(rgb))
         else:
@@ -193,20 +198,23 @@ class SplatModel:
 
     def appearance(self, image: torch.Tensor, sky: torch.Tensor, static: torch.Tensor,
                    rays: torch.Tensor | None = None,
-                   codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance | None:
-        """Appearance of one photo [H,W,3] with its sky and static masks [H,W] (None: plain 3DGS);
-        ``rays`` [H,W,3], the world directions of its pixels (its camera known), let the neural
-        sky match the photo's sky colour (ModelConfig.sky_colour_match). ``codes`` (l_s [1, E],
-        l_b [1, E]): these embeddings instead of the encoders' (:meth:`SkyAwareModel.forward
-        <warpsky.models.SkyAwareModel.forward>`)."""
+                   codes: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+                   columns: slice = slice(None)) -> Appearance | None:
+        """Appearance of one photo [H,w,3] with its sky and static masks [H,w] (None: plain 3DGS);
+        ``rays`` [H,W,3], the world directions of the pixels of its view (its camera known), of
+        which the photo is the columns ``columns`` (default all), let the neural sky match the
+        photo's sky colour (ModelConfig.sky_colour_match; the sky along them kept as
+        ``sky_seen``). ``codes`` (l_s [1, E], l_b [1, E]): these embeddings instead of the
+        encoders' (:meth:`SkyAwareModel.forward <warpsky.models.SkyAwareModel.forward>`)."""
         if self.networks is None:
             return None
         as_batch = lambda m: m[None, None]  # noqa: E731  [H,W] -> [1,1,H,W]
         return self.networks(image.permute(2, 0, 1)[None], as_batch(sky), as_batch(static),
-                             sky_rays=rays[None] if rays is not None else None, codes=codes)
+                             sky_rays=rays[None] if rays is not None else None, codes=codes, columns=columns)
 
     def view_appearance(self, view: dict, colour_match: bool = False, columns: slice = slice(None),
-                        codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance | None:
+                        codes: tuple[torch.Tensor, torch.Tensor | None] | None = None, *, jitter: bool = False,
+                        generator: torch.Generator | None = None, keep_sky: bool = False) -> Appearance | None:
         """Appearance of a view's own photo and masks (:func:`device_view`; None: plain 3DGS),
         through its camera's pixel rays, read from the photo's ``columns`` only (default all; the
         NeRF-W half protocol reads the left half, training with ``TrainConfig.appearance_crop`` a
@@ -215,7 +223,15 @@ class SplatModel:
         render of the view's camera, fitted to the photo on the static pixels of those columns
         (warpsky.models.colour_fit). ``codes`` (l_s [1, E], l_b [1, E]): these embeddings
         instead of the encoders' of the photo (a test-time fit, :mod:`warpsky.appearance_fit`),
-        under the sky colour match and building colour match of the same columns."""
+        under the sky colour match and building colour match of the same columns.
+
+        The sky colour match looks the sky up along a ray through every pixel of the view (its
+        centre, or with ``jitter`` a uniform point drawn from ``generator``, as
+        :meth:`render` draws them). With ``keep_sky`` the Appearance keeps that sky, gained, as
+        ``sky_seen`` [1, H, W, 3], which a render of this view composes over when given it
+        (``render(view, app, behind=app.sky_seen[0])``: one lookup a step, not two; not for a
+        view with a ``pose_delta``, whose render's rays are the corrected camera's); else
+        ``sky_seen`` is None."""
         if self.networks is None:
             return None
         if view["image"].shape[1] != view["width"]:
@@ -223,8 +239,11 @@ class SplatModel:
                              f"{view['width']} px; pass the whole view and the columns to read as `columns`")
         seen = {k: view[k][:, columns] for k in ("image", "sky", "static")}
         # unnormalised: the sky colour match only looks the sky up along them
-        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"], unit=False)[:, columns]
-        app = self.appearance(seen["image"], seen["sky"], seen["static"], rays, codes)
+        rays = pixel_ray_directions(view["viewmat"], view["K"], view["width"], view["height"], jitter=jitter,
+                                    generator=generator, unit=False)
+        app = self.appearance(seen["image"], seen["sky"], seen["static"], rays, codes, columns)
+        if app.sky_seen is not None and not keep_sky:
+            app = dataclasses.replace(app, sky_seen=None)
         if not (colour_match and self.models_appearance and self.networks.config.building_colour_match):
             return app
         with torch.no_grad():
@@ -262,11 +281,13 @@ class SplatModel:
         return Baked(**g, sh_degree=self.sh_degree, sky=sky, near_plane=self.near_plane, background=background)
 
     def render(self, camera: dict, appearance: Appearance | None, *, jitter: bool = False,
-               generator: torch.Generator | None = None, absgrad: bool = False) -> dict:
+               generator: torch.Generator | None = None, absgrad: bool = False,
+               behind: torch.Tensor | None = None) -> dict:
         """Render ``camera`` under ``appearance`` (None exactly for plain 3DGS), differentiably:
         ``image`` [H,W,3], ``rgb`` [H,W,3], ``alpha`` [H,W,1], ``meta`` (:meth:`Baked.render`, which also explains
-        ``jitter``, ``generator`` and ``absgrad``)."""
-        return self._baked(appearance).render(camera, jitter=jitter, generator=generator, absgrad=absgrad)
+        ``jitter``, ``generator``, ``absgrad`` and ``behind``)."""
+        return self._baked(appearance).render(camera, jitter=jitter, generator=generator, absgrad=absgrad,
+                                              behind=behind)
 
     @torch.no_grad()
     def bake(self, appearance: Appearance | None) -> Baked:

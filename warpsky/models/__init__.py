@@ -172,6 +172,9 @@ class Appearance:
     """[B, 3] gain of the Gaussians' colour from the building colour match (None: none)..."""
     colour_offset: torch.Tensor | None = None
     """...and its offset [B, 3] (:func:`colour_fit`; both or neither)."""
+    sky_seen: torch.Tensor | None = None
+    """[B, H, W, 3] the sky (``sky_cubemap``, the gain applied) along the pixel rays of the
+    views the sky colour match read (:meth:`SkyAwareModel.forward`; None: none kept)."""
 
 
 class SkyAwareModel(nn.Module):
@@ -290,10 +293,14 @@ class SkyAwareModel(nn.Module):
 
     def forward(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor,
                 sky_rays: torch.Tensor | None = None,
-                codes: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> Appearance:
-        """Appearance of photos [B, 3, H, W] with masks [B, 1, H, W] (see :meth:`encode`);
-        ``sky_rays`` [B, H, W, 3], the world directions of the photos' pixels, turn on the sky
-        colour match (module doc) where the configuration has it. ``codes`` (l_s [B,
+                codes: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+                columns: slice = slice(None)) -> Appearance:
+        """Appearance of photos [B, 3, H, w] with masks [B, 1, H, w] (see :meth:`encode`);
+        ``sky_rays`` [B, H, W, 3], the world directions of the pixels of the photos' views, turn
+        on the sky colour match (module doc) where the configuration has it: the photos are the
+        views' ``columns`` (default all: w = W), the sky is looked up along every ray, matched
+        on those columns, and kept, the gain applied, as :attr:`Appearance.sky_seen` (what a
+        render of that view along those rays composes over). ``codes`` (l_s [B,
         sky_embedding_dim], l_b [B, E]): these embeddings instead of the encoders' (a test-time
         fit, :mod:`warpsky.appearance_fit`); the photos are then read by the sky colour match
         only."""
@@ -306,19 +313,25 @@ class SkyAwareModel(nn.Module):
                 raise ValueError(f"codes are of {l_s.shape[0]} images, the photos {photo.shape[0]}")
         if sky_rays is None or self.sky is None or not self.config.sky_colour_match:
             return self.appearance_from(l_s, l_b)
-        if tuple(sky_rays.shape) != (photo.shape[0], *photo.shape[2:], 3):
-            raise ValueError(f"sky_rays must be [B, H, W, 3] of the photo, got {tuple(sky_rays.shape)}")
+        b, h = photo.shape[0], photo.shape[2]
+        if (sky_rays.ndim != 4 or tuple(sky_rays.shape[:2]) != (b, h) or sky_rays.shape[-1] != 3
+                or len(range(sky_rays.shape[2])[columns]) != photo.shape[3]):
+            raise ValueError(f"sky_rays must be [B, H, W, 3] of the photos' views, the photos [{b}, 3, {h}, "
+                             f"{photo.shape[3]}] their columns {columns}; got {tuple(sky_rays.shape)}")
         raw = self._part("sky", self.sky)(l_s)
         # [B, H, W, 3]; of one image through views (squeeze: no select's fill in the backward),
         # not a stack of one (a copy)
-        one = raw.shape[0] == 1
+        one = b == 1
         cubes = (raw.squeeze(0),) if one else raw.unbind(0)
         rays = (sky_rays.squeeze(0),) if one else sky_rays.unbind(0)
         looked = [cubemap_lookup(r.reshape(-1, 3).float(), c.float(), validate=False).reshape(r.shape)
                   for r, c in zip(rays, cubes)]
-        predicted = looked[0][None] if one else torch.stack(looked)
+        seen = looked[0][None] if one else torch.stack(looked)
+        predicted = seen if columns == slice(None) else seen[:, :, columns]
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
-        return self._compose(l_s, l_b, raw, gain, level)
+        app = self._compose(l_s, l_b, raw, gain, level)
+        app.sky_seen = seen * gain[:, None, None, :]
+        return app
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""

@@ -13,7 +13,10 @@ One step (:meth:`Trainer.train_step`):
    MLP's colour residual baked into the Gaussians' SH DC term, rasterized (no host syncs for
    input checks) with no background, composed with the sky looked up along jittered pixel rays
    (without a sky module: over the learned background colour,
-   :class:`~warpsky.models.LearnedBackground`);
+   :class:`~warpsky.models.LearnedBackground`). The sky colour match of step 2 looks the sky up
+   along those same rays and the render composes over that lookup (``keep_sky``), one lookup a
+   step; under pose refinement the render's rays are the corrected camera's, so the match looks
+   up along the pixel centres of the photo's camera and the render along its own rays;
 4. losses (:func:`warpsky.losses.sky_aware_loss`) divided by the batch size, backward (the
    gradients add up to those of the batch mean), run on this thread
    (``torch.autograd.set_multithreading_enabled(False)``), not handed to torch's CUDA worker
@@ -278,9 +281,15 @@ class Trainer:
             v = self.posed_view(batch[slot])
             if n == 0:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
+            # one sky lookup along the jittered rays for the sky colour match and the render, unless
+            # the render's rays are those of the corrected camera (pose refinement)
+            share = model.has_sky and "pose_delta" not in v
+            generator = self._jitter_generator(slot)
             with model.networks.parts(self.graphs) if self.graphs else contextlib.nullcontext():
-                app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot))
-                out = model.render(v, app, jitter=model.has_sky, generator=self._jitter_generator(slot),
+                app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot), jitter=share,
+                                            generator=generator, keep_sky=share)
+                behind = app.sky_seen[0] if app is not None and app.sky_seen is not None else None
+                out = model.render(v, app, jitter=model.has_sky, generator=generator, behind=behind,
                                    absgrad=self.strategy.absgrad and self.strategy.collects(self.step))
             terms = sky_aware_loss(
                 out["image"], v["image"], out["alpha"], v.get("transient"), v.get("sky"),
