@@ -1,10 +1,12 @@
-"""warpsky.ops.tv: the TV pairs' squared differences of padded faces (Warp, float32) against the
-float64 torch twin, on every device, and the twin against finite differences."""
+"""warpsky.ops.tv: the TV pairs' squared differences of cubemaps (Warp, float32, read from the
+cubemap itself) against the float64 torch twin on their padded faces, on every device, and the
+twin against finite differences."""
 
 import pytest
 import torch
 
-from warpsky.ops.tv import ring_tv, ring_tv_torch
+from warpsky.ops.cubemap import padded_rings
+from warpsky.ops.tv import cube_tv, ring_tv_torch
 
 
 def _rings(m: int, L: int, seed: int, scale: float = 1.0) -> torch.Tensor:
@@ -27,26 +29,50 @@ def test_twin_matches_finite_differences():
     assert torch.autograd.gradcheck(ring_tv_torch, (rings,))
 
 
-@pytest.mark.parametrize("m,L,scale", [(1, 1, 1.0), (6, 5, 1.0), (18, 16, 1.0), (12, 9, 1e3), (6, 4, 1e-3)])
-def test_warp_matches_the_float64_twin(device, m, L, scale):
-    """Value and gradient (times a non-unit upstream gradient) to float32 rounding, on rings
-    from 1 x 1 faces up, with large and small texel values."""
-    rings = _rings(m, L, seed=m + L, scale=scale)
-    r64 = rings.clone().requires_grad_(True)
-    want = ring_tv_torch(r64)
-    (want_grad,) = torch.autograd.grad(want * 0.37, r64)
-    r32 = rings.float().to(device).requires_grad_(True)
-    got = ring_tv(r32)
-    (grad,) = torch.autograd.grad(got * 0.37, r32)
+def _twin(cube: torch.Tensor) -> torch.Tensor:
+    L = cube.shape[-1]
+    return ring_tv_torch(padded_rings(cube).reshape(-1, L + 2, L + 2))
+
+
+@pytest.mark.parametrize("shape,scale", [((6, 1, 1, 1), 1.0), ((6, 3, 5, 5), 1.0), ((2, 6, 4, 16, 16), 1.0),
+                                         ((6, 2, 9, 9), 1e3), ((6, 1, 4, 4), 1e-3)])
+def test_warp_matches_the_float64_twin(device, shape, scale):
+    """Value and gradient (times a non-unit upstream gradient and a kernel scale) to float32
+    rounding, on cubemaps from 1 x 1 faces up and with a leading batch dimension, with large
+    and small texel values: the kernels read each padded face's border from the right texels
+    of the neighbouring faces, and add each texel's gradient from every ring that copies it."""
+    g = torch.Generator().manual_seed(sum(shape))
+    cube = scale * torch.rand(shape, generator=g, dtype=torch.float64)
+    c64 = cube.clone().requires_grad_(True)
+    want = _twin(c64) * 0.25
+    (want_grad,) = torch.autograd.grad(want * 0.37, c64)
+    c32 = cube.float().to(device).requires_grad_(True)
+    got = cube_tv(c32, 0.25)
+    (grad,) = torch.autograd.grad(got * 0.37, c32)
     assert got.dtype == torch.float32 and got.shape == () and got.device.type == device.type
+    assert grad.shape == shape
     torch.testing.assert_close(got.double().cpu(), want, rtol=1e-5, atol=0.0)
     torch.testing.assert_close(grad.double().cpu(), want_grad, rtol=1e-5, atol=1e-6 * want_grad.abs().max().item())
 
 
-def test_warp_rejects_what_is_not_padded_faces(device):
-    with pytest.raises(ValueError, match="rings must be"):
-        ring_tv(torch.zeros(2, 4, 5, device=device))
-    with pytest.raises(ValueError, match="rings must be"):
-        ring_tv(torch.zeros(4, 4, device=device))
+def test_warp_reads_a_strided_cubemap_as_its_values(device):
+    """A permuted (non-contiguous) cubemap view gives the contiguous copy's value and gradient."""
+    g = torch.Generator().manual_seed(5)
+    base = torch.rand(6, 8, 8, 3, generator=g).to(device)
+    view = base.permute(0, 3, 1, 2).requires_grad_(False)
+    a = view.clone().requires_grad_(True)
+    b = view.contiguous().requires_grad_(True)
+    ga = torch.autograd.grad(cube_tv(a), a)[0]
+    gb = torch.autograd.grad(cube_tv(b), b)[0]
+    torch.testing.assert_close(ga, gb, rtol=0, atol=0)
+
+
+def test_warp_rejects_what_is_not_cubemaps(device):
+    with pytest.raises(ValueError, match="cubemap must be"):
+        cube_tv(torch.zeros(5, 2, 4, 4, device=device))
+    with pytest.raises(ValueError, match="cubemap must be"):
+        cube_tv(torch.zeros(6, 2, 4, 5, device=device))
     with pytest.raises(ValueError, match="float32"):
-        ring_tv(torch.zeros(1, 4, 4, dtype=torch.float64, device=device))
+        cube_tv(torch.zeros(6, 1, 4, 4, dtype=torch.float64, device=device))
+    with pytest.raises(ValueError, match="rings must be"):
+        ring_tv_torch(torch.zeros(2, 4, 5))

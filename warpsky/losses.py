@@ -16,7 +16,7 @@ from warpsky.config import LossConfig
 from warpsky.ops.cubemap import padded_rings
 from warpsky.ops.pixel_losses import PixelLosses, pixel_losses
 from warpsky.ops.ssim import ssim_map
-from warpsky.ops.tv import ring_tv, ring_tv_torch
+from warpsky.ops.tv import cube_tv, ring_tv_torch
 
 
 def masked_dssim(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, window: int = 11) -> torch.Tensor:
@@ -88,11 +88,13 @@ def _seamless_tv(cubemap: torch.Tensor) -> torch.Tensor:
     """:func:`total_variation` with the seams, [] in ``cubemap``'s dtype: the squared
     differences of the TV pairs of the padded faces [M, L+2, L+2] (M = B 6 C; pairs inside each
     face and across its edges, :mod:`warpsky.ops.tv`), each direction's mean over its M L (L+1)
-    pairs. float32 (training's) through the Warp kernels, other dtypes through the torch twin."""
+    pairs. float32 (training's) through the Warp kernels (which read the border from the
+    cubemap itself), other dtypes through the torch twin on the padded faces."""
     L = cubemap.shape[-1]
-    rings = padded_rings(cubemap).reshape(-1, L + 2, L + 2)
-    total = ring_tv(rings) if rings.dtype == torch.float32 else ring_tv_torch(rings)
-    return total / (rings.shape[0] * L * (L + 1))
+    pairs = cubemap[..., 0, 0].numel() * L * (L + 1)  # M L (L+1), M = B 6 C
+    if cubemap.dtype == torch.float32:
+        return cube_tv(cubemap, 1.0 / pairs)
+    return ring_tv_torch(padded_rings(cubemap).reshape(-1, L + 2, L + 2)) / pairs
 
 
 def mutual_distillation(l_s: torch.Tensor, l_b: torch.Tensor) -> torch.Tensor:

@@ -30,7 +30,7 @@ __all__ = ["FACE_BASES", "FACE_NAMES", "cubemap_directions", "cubemap_lookup", "
            "face_of", "face_point", "pad_cubemap", "padded_rings"]
 
 @functools.lru_cache(maxsize=8)
-def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Where each texel of the padded faces [6, L+2, L+2] comes from, as flat indices f L^2 + i L + j
     into the six faces [6, L, L]: (``source`` [6 (L+2)^2], ``corners`` [6 * 4] the flat padded
     positions of the corner border texels, ``corner_sources`` [6 * 4 * 3] the three texels that meet
@@ -60,15 +60,15 @@ def _border_source(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Te
 
 def _face_texels(cubemap: torch.Tensor) -> torch.Tensor:
     """[B, C, 6 L^2]: the texels of ``cubemap`` [..., 6, C, L, L] per channel, face-major (the
-    flat order of :func:`_border_source`'s indices); B the product of the leading dimensions."""
+    flat order of :func:`border_source`'s indices); B the product of the leading dimensions."""
     six, C, L = cubemap.shape[-4:-1]
     return cubemap.reshape(-1, six, C, L * L).transpose(1, 2).reshape(-1, C, six * L * L)
 
 
 def _rings(texels: torch.Tensor, L: int) -> torch.Tensor:
     """[B, C, 6 (L+2)^2]: the padded faces of :func:`_face_texels`' ``texels``, every border
-    texel from its ``_border_source`` (the corners not yet the cube corners' means)."""
-    return texels.index_select(-1, _border_source(L, texels.device)[0])
+    texel from its ``border_source`` (the corners not yet the cube corners' means)."""
+    return texels.index_select(-1, border_source(L, texels.device)[0])
 
 
 def padded_rings(cubemap: torch.Tensor) -> torch.Tensor:
@@ -92,7 +92,7 @@ def pad_cubemap(cubemap: torch.Tensor) -> torch.Tensor:
     """
     *lead, six, C, L, _ = cubemap.shape
     n = L + 2
-    _, corners, corner_sources = _border_source(L, cubemap.device)
+    _, corners, corner_sources = border_source(L, cubemap.device)
     texels = _face_texels(cubemap)
     three = texels.index_select(-1, corner_sources).unflatten(-1, (-1, 3))  # [B, C, 24, 3]
     mean = (three[..., 0] + three[..., 1] + three[..., 2]) / 3.0

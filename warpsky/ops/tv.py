@@ -1,66 +1,85 @@
-"""The sum of squared differences of the TV pairs of padded cubemap faces (differentiable), and
-its torch twin: the TV term of the sky-aware loss (:func:`warpsky.losses.total_variation`).
+"""The sum of squared differences of a cubemap's TV pairs, inside its faces and across their
+edges (differentiable), and its torch twin: the TV term of the sky-aware loss
+(:func:`warpsky.losses.total_variation`).
 
-* :func:`ring_tv` runs the Warp kernels (``warpsky.kernels.tv``) on the rings' device: one
-  launch and one sum forward, one launch backward, exact in float32 (a 2 x 2 convolution did
-  this before; on CUDA, cuDNN ran it in TF32, which rounds each texel to 10 mantissa bits before
-  the difference of two close values, and spent about 0.7 ms a method step on it and its
-  layout conversions: docs/benchmarks.md, "Fifth round").
-* :func:`ring_tv_torch` is the twin (any float dtype; the float64 path and the tests').
+* :func:`cube_tv` runs the Warp kernels (``warpsky.kernels.tv``) on the cubemap's device,
+  reading the padded faces' border straight from the cubemap: one launch and one sum forward,
+  one zero fill and one launch backward, exact in float32. It replaced a gather of the padded
+  faces (a copy into face-major order, an index_select, and their backward: zeros, an
+  index_add and a copy) before kernels on the gathered rings; before those, a 2 x 2
+  convolution, which cuDNN ran in TF32 on CUDA (10 mantissa bits before the difference of two
+  close values) and which cost about 0.7 ms a method step with its layout conversions
+  (docs/benchmarks.md, "Fifth round").
+* :func:`ring_tv_torch` is the twin on the padded faces of
+  :func:`~warpsky.ops.cubemap.padded_rings` (any float dtype; the float64 path and the tests').
 """
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import warp as wp
 
-from warpsky.kernels.tv import ring_tv_backward, ring_tv_rows
+from warpsky.kernels.tv import cube_tv_backward, cube_tv_rows
 
+from .cubemap import border_source
 from .interop import on_stream, to_warp, warp_device
 
 
-class _RingTV(torch.autograd.Function):
+@functools.lru_cache(maxsize=8)
+def _source(L: int, device: torch.device) -> torch.Tensor:
+    """int32 [6 (L+2)^2]: the face texel each padded position copies (``border_source``)."""
+    return border_source(L, device)[0].to(torch.int32)
+
+
+class _CubeTV(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, rings: torch.Tensor) -> torch.Tensor:
-        rings = rings.detach().contiguous()
-        m, n = rings.shape[0], rings.shape[1]
-        partial = torch.empty(m, n - 1, dtype=torch.float32, device=rings.device)
-        with on_stream(rings.device):
-            wp.launch(ring_tv_rows, dim=(m, n - 1), inputs=[to_warp(rings)], outputs=[to_warp(partial)],
-                      device=warp_device(rings.device))
-        ctx.save_for_backward(rings)
+    def forward(ctx, faces: torch.Tensor, scale: float) -> torch.Tensor:
+        faces = faces.detach().contiguous()  # [B 6, C, L, L]
+        m, L = faces.shape[0] * faces.shape[1], faces.shape[-1]
+        source = _source(L, faces.device)
+        partial = torch.empty(m, L + 1, dtype=torch.float32, device=faces.device)
+        with on_stream(faces.device):
+            wp.launch(cube_tv_rows, dim=(m, L + 1), inputs=[to_warp(faces), to_warp(source), float(scale)],
+                      outputs=[to_warp(partial)], device=warp_device(faces.device))
+        ctx.save_for_backward(faces, source)
+        ctx.scale = float(scale)
         return partial.sum()
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
-        (rings,) = ctx.saved_tensors
-        grad = torch.empty_like(rings)
-        with on_stream(rings.device):
-            wp.launch(ring_tv_backward, dim=rings.shape, inputs=[to_warp(rings), to_warp(grad_out.float().reshape(1))],
-                      outputs=[to_warp(grad)], device=warp_device(rings.device))
-        return grad
+        faces, source = ctx.saved_tensors
+        grad = torch.zeros_like(faces)
+        L = faces.shape[-1]
+        with on_stream(faces.device):
+            wp.launch(cube_tv_backward, dim=(faces.shape[0] * faces.shape[1], L + 2, L + 2),
+                      inputs=[to_warp(faces), to_warp(source), ctx.scale, to_warp(grad_out.float().reshape(1))],
+                      outputs=[to_warp(grad)], device=warp_device(faces.device))
+        return grad, None
 
 
-def _check(rings: torch.Tensor) -> None:
-    if rings.ndim != 3 or rings.shape[1] != rings.shape[2] or rings.shape[1] < 3:
-        raise ValueError(f"rings must be [M, L+2, L+2] with L >= 1, got {tuple(rings.shape)}")
-
-
-def ring_tv(rings: torch.Tensor) -> torch.Tensor:
-    """Sum over the M rings [M, L+2, L+2] (float32, any device) of the squared differences of
-    their TV pairs (``warpsky.kernels.tv``): [] float32, differentiable w.r.t. ``rings``. No host
-    sync. ValueError for a shape that is not M padded faces."""
-    _check(rings)
-    if rings.dtype != torch.float32:
-        raise ValueError(f"ring_tv takes float32 rings (ring_tv_torch any float dtype), got {rings.dtype}")
-    return _RingTV.apply(rings)
+def cube_tv(cubemap: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """``scale`` times the sum over the cubemaps [..., 6, C, L, L] (float32, any device) of the
+    squared differences of their TV pairs, inside each face and across its edges
+    (``warpsky.kernels.tv``; the same pairs as :func:`ring_tv_torch` of their
+    :func:`~warpsky.ops.cubemap.padded_rings`), the scale applied in the kernels (no op for it):
+    [] float32, differentiable w.r.t. ``cubemap``. No host sync. ValueError for a shape that is
+    not cubemaps or a dtype other than float32."""
+    if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
+        raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
+    if cubemap.dtype != torch.float32:
+        raise ValueError(f"cube_tv takes a float32 cubemap (ring_tv_torch any float dtype), got {cubemap.dtype}")
+    return _CubeTV.apply(cubemap.reshape(-1, *cubemap.shape[-3:]), scale)
 
 
 def ring_tv_torch(rings: torch.Tensor) -> torch.Tensor:
-    """:func:`ring_tv` in pure torch, in ``rings``' dtype: the differences of two slices each
-    direction."""
-    _check(rings)
+    """Sum over the M rings [M, L+2, L+2] (padded faces, any float dtype) of the squared
+    differences of their TV pairs: the differences of two slices each direction.
+    ValueError for a shape that is not M padded faces."""
+    if rings.ndim != 3 or rings.shape[1] != rings.shape[2] or rings.shape[1] < 3:
+        raise ValueError(f"rings must be [M, L+2, L+2] with L >= 1, got {tuple(rings.shape)}")
     h = rings[:, 1:-1, 1:] - rings[:, 1:-1, :-1]
     v = rings[:, 1:, 1:-1] - rings[:, :-1, 1:-1]
     return h.square().sum() + v.square().sum()
