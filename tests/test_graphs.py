@@ -227,7 +227,7 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     autograd graph (no AccumulateGrad node of one is reachable from the output), yet after the
     backward each holds the eager module's gradient to 1e-10 (float64), and a parameter whose
     .grad was already set (as a parameter the step also uses outside the graph) gets the graph's
-    gradient added to it."""
+    gradient added to it; also where the input requires no gradient."""
     torch.manual_seed(0)
     model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager = copy.deepcopy(model)
@@ -237,7 +237,8 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     weight = torch.randn(1, 6, 4, 16, 16, **like)
     cube = sky(l_s)
     leaves = [n.variable for n in _reachable(cube.grad_fn) if type(n).__name__ == "AccumulateGrad"]
-    assert len(leaves) == 1 and leaves[0] is l_s
+    assert len(leaves) == 2 and any(v is l_s for v in leaves)  # l_s, and the replay's anchor
+    assert not any(v is p for v in leaves for p in model.parameters())
     first = next(model.sky.parameters())
     first.grad = torch.ones_like(first)
     (cube * weight).sum().backward()
@@ -247,6 +248,15 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     for (name, p), q in pairs:
         expected = q.grad + (1.0 if p is first else 0.0)
         torch.testing.assert_close(p.grad, expected, rtol=1e-10, atol=1e-10, msg=name)
+    # an input that requires no gradient (as the encoders' photos): the parameters still get theirs
+    for m in (model, eager):
+        m.zero_grad(set_to_none=True)
+    cube = sky(l_s.detach())
+    assert cube.requires_grad
+    (cube * weight).sum().backward()
+    (eager.sky(l_s.detach()) * weight).sum().backward()
+    for (name, p), q in pairs:
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-10, atol=1e-10, msg=name)
 
 
 @needs_cuda

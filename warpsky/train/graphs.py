@@ -90,11 +90,14 @@ class GraphedModule:
             grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
                                         allow_unused=True)
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
+        #: a leaf that requires a gradient (and never gets one), passed to every replay: where no
+        #: input requires a gradient (the encoders' photos) the outputs still do, for the parameters
+        self.anchor = torch.zeros((), device=self.inputs[0].device, requires_grad=True)
         self.input_grads = grads[:len(self.grad_inputs)]
         self.param_grads = grads[len(self.grad_inputs):]
 
     def __call__(self, *inputs: torch.Tensor):
-        outs = _Replay.apply(self, *inputs)
+        outs = _Replay.apply(self, self.anchor, *inputs)
         return outs[0] if self.single else outs
 
     def deliver(self) -> None:
@@ -110,10 +113,11 @@ class GraphedModule:
 
 class _Replay(torch.autograd.Function):
     """One replay of a :class:`GraphedModule`'s forward graph; its backward replays the backward
-    graph and delivers the parameters' gradients (no parameter is an input of this node)."""
+    graph and delivers the parameters' gradients (no parameter is an input of this node; the
+    module's ``anchor`` is, so that the outputs require gradients even where no input does)."""
 
     @staticmethod
-    def forward(ctx, graphed: GraphedModule, *inputs: torch.Tensor):
+    def forward(ctx, graphed: GraphedModule, _anchor: torch.Tensor, *inputs: torch.Tensor):
         for static, x in zip(graphed.inputs, inputs):
             if static.data_ptr() != x.data_ptr():
                 static.copy_(x)
@@ -137,7 +141,7 @@ class _Replay(torch.autograd.Function):
         out = [None] * len(graphed.inputs)
         for i, g in zip(graphed.grad_inputs, graphed.input_grads):
             out[i] = g.detach() if g is not None else None
-        return (None, *out)
+        return (None, None, *out)
 
 
 def graph_module(module: nn.Module, samples: tuple[torch.Tensor, ...], num_warmup_iters: int = 3) -> GraphedModule:
