@@ -37,6 +37,7 @@ modules on CUDA, over optimiser steps):
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import torch
@@ -90,9 +91,7 @@ class GraphedModule:
             grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
                                         allow_unused=True)
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
-        #: a leaf that requires a gradient (and never gets one), passed to every replay: where no
-        #: input requires a gradient (the encoders' photos) the outputs still do, for the parameters
-        self.anchor = torch.zeros((), device=self.inputs[0].device, requires_grad=True)
+        self.anchor = _anchor(self.inputs[0].device)
         self.input_grads = grads[:len(self.grad_inputs)]
         self.param_grads = grads[len(self.grad_inputs):]
 
@@ -109,6 +108,14 @@ class GraphedModule:
                 p.grad = g
             else:
                 p.grad.add_(g)
+
+
+@functools.cache
+def _anchor(device: torch.device) -> torch.Tensor:
+    """A leaf that requires a gradient and never gets one, an input of every replay on
+    ``device``: where no input of a part requires a gradient (the encoders' photos), its outputs
+    still do, for the parameters. One for all parts: at most one more node in a backward."""
+    return torch.zeros((), device=device, requires_grad=True)
 
 
 class _Replay(torch.autograd.Function):
