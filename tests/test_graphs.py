@@ -12,7 +12,8 @@ from warpsky.config import ModelConfig, preset
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
-from warpsky.train.graphs import MLPGraphs, _EncodersCall, _PaddedEncoders, capture_parts
+from warpsky.train.graphs import (MLPGraphs, _Call, _EncodersCall, _PaddedEncoders, _SkyOfEncoders, capture_parts,
+                                  graph_module)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -70,6 +71,25 @@ def test_padded_encoders_give_the_unpadded_values_and_gradients():
         assert sorted(grads_p) == sorted(grads_e) and any(n.startswith("sky_encoder.features") for n in grads_e)
         for name in grads_e:
             torch.testing.assert_close(grads_p[name], grads_e[name], rtol=1e-12, atol=1e-12, msg=f"{name} at {shape}")
+
+
+def test_the_encoders_graph_hands_its_sky_to_the_sky_call_of_its_l_s_once():
+    """_SkyOfEncoders (on the CPU, the padded encoders with the sky as the 'graph'): the sky
+    call with the l_s the encoders just gave returns the cubemap they computed (the same tensor,
+    once); any other call runs the eager sky, with the same values."""
+    torch.manual_seed(0)
+    model = SkyAwareModel(ModelConfig(**SMALL)).double()
+    encoders = _EncodersCall(_PaddedEncoders(model.sky_encoder, model.building_encoder, model.sky), model)
+    sky = _SkyOfEncoders(encoders, model.sky)
+    photo = _photo(*PHOTOS[0], torch.Generator().manual_seed(1), dtype=torch.float64, device="cpu")
+    l_s, l_b = encoders(*photo)
+    held = encoders.sky[1]
+    assert sky(l_s) is held
+    again = sky(l_s)  # the held one is spent: the eager module
+    assert again is not held
+    torch.testing.assert_close(again, held, rtol=0, atol=0)
+    other = l_s.detach().clone()
+    torch.testing.assert_close(sky(other), model.sky(other), rtol=0, atol=0)
 
 
 def _mlp_case(n: int, generator: torch.Generator, **like):
@@ -231,8 +251,8 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     torch.manual_seed(0)
     model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager = copy.deepcopy(model)
-    sky = capture_parts(model)["sky"]
     like = dict(device="cuda", dtype=torch.float64)
+    sky = graph_module(_Call(model.sky), (torch.zeros(1, 16, **like, requires_grad=True),))
     l_s = torch.randn(1, 16, **like, requires_grad=True)
     weight = torch.randn(1, 6, 4, 16, 16, **like)
     cube = sky(l_s)

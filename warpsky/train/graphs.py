@@ -172,14 +172,17 @@ class _Call(nn.Module):
 class _PaddedEncoders(nn.Module):
     """The sky and building photo encoders on their inputs stacked and zero-padded to a fixed
     size, ``valid`` [2] (h, w) their size before the padding: (x [2, 3, S, S]: the sky
-    encoder's input, then the building encoder's; valid) -> (l_s, l_b)."""
+    encoder's input, then the building encoder's; valid) -> (l_s, l_b), and with ``sky`` (the
+    neural sky) its cubemap of l_s after them: (l_s, l_b, C_sky)."""
 
-    def __init__(self, sky_encoder: nn.Module, building_encoder: nn.Module):
+    def __init__(self, sky_encoder: nn.Module, building_encoder: nn.Module, sky: nn.Module | None = None):
         super().__init__()
-        self.sky_encoder, self.building_encoder = sky_encoder, building_encoder
+        self.sky_encoder, self.building_encoder, self.sky = sky_encoder, building_encoder, sky
 
-    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.sky_encoder.embed(x[:1], valid), self.building_encoder.embed(x[1:], valid)
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        l_s = self.sky_encoder.embed(x[:1], valid)
+        l_b = self.building_encoder.embed(x[1:], valid)
+        return (l_s, l_b) if self.sky is None else (l_s, l_b, self.sky(l_s))
 
 
 class _EncodersCall:
@@ -187,12 +190,14 @@ class _EncodersCall:
     encoders' graph ``graphed`` (of :class:`_PaddedEncoders`): both encoders' inputs prepared
     eager in one go (the photo under both masks, resized to the longer side ``size``: the
     resize is per image, so the same values as one encoder's at a time), zero-padded to
-    ``size`` x ``size``; the valid sizes' device tensors made once per size."""
+    ``size`` x ``size``; the valid sizes' device tensors made once per size. Where the graph
+    also runs the neural sky, its cubemap waits for :class:`_SkyOfEncoders`."""
 
     def __init__(self, graphed: Callable, networks: SkyAwareModel):
         self.graphed, self.networks = graphed, networks
         self.size = networks.sky_encoder.input_size
         self._valid: dict[tuple[int, int], torch.Tensor] = {}
+        self.sky: tuple[torch.Tensor, torch.Tensor] | None = None  # (l_s, C_sky) of the last call
 
     def __call__(self, photo: torch.Tensor, sky_mask: torch.Tensor,
                  static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -201,15 +206,33 @@ class _EncodersCall:
         valid = self._valid.get((h, w))
         if valid is None:
             valid = self._valid[h, w] = torch.tensor([h, w], device=photo.device)
-        return self.graphed(F.pad(x, (0, self.size - w, 0, self.size - h)), valid)
+        out = self.graphed(F.pad(x, (0, self.size - w, 0, self.size - h)), valid)
+        if len(out) == 3:
+            self.sky = (out[0], out[2])
+        return out[0], out[1]
+
+
+class _SkyOfEncoders:
+    """The neural sky (l_s -> C_sky) where the encoders' graph runs it: the cubemap of that
+    graph's last replay when called with its l_s (once), else the eager module. One graph for
+    both parts saves a replay each way and the copies of l_s and its gradient between them."""
+
+    def __init__(self, encoders: _EncodersCall, sky: nn.Module):
+        self.encoders, self.eager = encoders, sky
+
+    def __call__(self, l_s: torch.Tensor) -> torch.Tensor:
+        held, self.encoders.sky = self.encoders.sky, None
+        if held is not None and held[0] is l_s:
+            return held[1]
+        return self.eager(l_s)
 
 
 def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callable]:
     """Graphed callables of ``networks``' parts, on its CUDA device, for
     :meth:`SkyAwareModel.parts`: ``"encoders"`` ((photo [1, 3, H, W], sky_mask, static_mask
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
-    sky_embedding_dim] -> C_sky [1, 6, 3, L, L]) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it
-    has them, and ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures
+    sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
+    :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures
     once the refines are over) where it has the MLP; {} with none of them. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
@@ -219,14 +242,14 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
         raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {where}")
     like = dict(device=weight.device, dtype=weight.dtype)
     names, parts, samples = [], [], []
-    if networks.photo_encoders:
+    if networks.photo_encoders:  # with the neural sky, in the same graph
         size = networks.sky_encoder.input_size
         names.append("encoders")
-        parts.append(_PaddedEncoders(networks.sky_encoder, networks.building_encoder))
+        parts.append(_PaddedEncoders(networks.sky_encoder, networks.building_encoder, networks.sky))
         samples.append((torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device)))
     # l_s has a gradient exactly when photo encoders make it (without them it is [1, 0] zeros)
     grad = networks.photo_encoders
-    if networks.sky is not None:
+    if networks.sky is not None and not networks.photo_encoders:
         names.append("sky")
         parts.append(_Call(networks.sky))
         samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),))
@@ -240,6 +263,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
     graphed = {name: graph_module(part, sample, warmup) for name, part, sample in zip(names, parts, samples)}
     if "encoders" in graphed:
         graphed["encoders"] = _EncodersCall(graphed["encoders"], networks)
+        if networks.sky is not None:
+            graphed["sky"] = _SkyOfEncoders(graphed["encoders"], networks.sky)
     return {**graphed, **mlp}
 
 
