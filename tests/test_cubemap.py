@@ -131,9 +131,10 @@ def test_cubemap_gradient_without_a_directions_gradient(device):
         (cubemap_lookup(x, c) * v).sum().backward()
         assert (x.grad is not None) == asked
         grads.append(c.grad)
-    # to float rounding: CUDA's atomic sums over the texels come in any order
-    torch.testing.assert_close(grads[2], grads[1], rtol=0, atol=1e-6)
-    torch.testing.assert_close(grads[1], grads[0], rtol=0, atol=1e-6)
+    # to float rounding: CUDA's atomic sums over the texels come in any order (texel gradients
+    # of about 5 here, so the rounding is relative: 1.4e-6 seen on an H100, 2026-12-25)
+    torch.testing.assert_close(grads[2], grads[1], rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-6, atol=1e-6)
 
 
 def test_kernel_reads_a_permuted_cubemap_with_its_strides(device):

@@ -147,7 +147,8 @@ def test_warp_launches_follow_torchs_current_cuda_stream():
     follows torch onto a side stream and back, and a kernel launched under the side stream sees
     the values torch's ops queued there before it."""
     from warpsky.ops.interop import on_stream
-    from warpsky.ops.tv import ring_tv, ring_tv_torch
+    from warpsky.ops.cubemap import padded_rings
+    from warpsky.ops.tv import cube_tv, ring_tv_torch
 
     dev = torch.device("cuda", 0)
     wdev = warp_device(dev)
@@ -158,10 +159,10 @@ def test_warp_launches_follow_torchs_current_cuda_stream():
     side.wait_stream(torch.cuda.current_stream(dev))
     with torch.cuda.stream(side):
         a = torch.randn(2048, 2048, device=dev)
-        rings = (a @ a).view(-1)[: 18 * 16 * 16].view(18, 16, 16) * 1e-3  # queued behind a matmul
-        got = ring_tv(rings)
+        cube = (a @ a).view(-1)[: 6 * 3 * 16 * 16].view(6, 3, 16, 16) * 1e-3  # queued behind a matmul
+        got = cube_tv(cube)
         assert wdev.stream.cuda_stream == side.cuda_stream
-        expected = ring_tv_torch(rings.double())
+        expected = ring_tv_torch(padded_rings(cube.double()).reshape(-1, 18, 18))
     torch.cuda.current_stream(dev).wait_stream(side)
     with on_stream(dev):
         assert wdev.stream.cuda_stream == torch.cuda.current_stream(dev).cuda_stream
