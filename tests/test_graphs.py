@@ -12,8 +12,8 @@ from warpsky.config import ModelConfig, preset
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
-from warpsky.train.graphs import (MLPGraphs, _Call, _EncodersCall, _PaddedEncoders, _SkyOfEncoders, capture_parts,
-                                  graph_module)
+from warpsky.train.graphs import (GraphedModule, MLPGraphs, _EncodersCall, _PaddedEncoders, _SkyOfEncoders,
+                                  capture_parts)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -99,8 +99,8 @@ def _mlp_case(n: int, generator: torch.Generator, **like):
 
 
 class _SpyCapture:
-    """A stand-in for make_graphed_callables on the CPU: the 'graph' is the module itself, each
-    call of it counted; the samples of each capture kept."""
+    """A stand-in for GraphedModule on the CPU: the 'graph' is the module itself, each call of it
+    counted; the samples of each capture kept."""
 
     def __init__(self):
         self.samples, self.replays = [], 0
@@ -252,7 +252,7 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager = copy.deepcopy(model)
     like = dict(device="cuda", dtype=torch.float64)
-    sky = graph_module(_Call(model.sky), (torch.zeros(1, 16, **like, requires_grad=True),))
+    sky = GraphedModule(model.sky, (torch.zeros(1, 16, **like, requires_grad=True),))
     l_s = torch.randn(1, 16, **like, requires_grad=True)
     weight = torch.randn(1, 6, 4, 16, 16, **like)
     cube = sky(l_s)

@@ -1,5 +1,6 @@
 """End-to-end CPU training on the generated scene, the baseline switch and bad input."""
 
+import dataclasses
 import json
 import math
 import shutil
@@ -143,17 +144,19 @@ def test_appearance_crop_reads_a_seeded_window_of_columns(synth_scene, monkeypat
         TrainConfig(appearance_crop=0.0)
 
 
-@pytest.mark.parametrize("lr_pose", [0.0, 1e-3])
-def test_a_method_step_looks_the_sky_up_once_along_its_jittered_rays(synth_scene, monkeypatch, lr_pose):
+@pytest.mark.parametrize("lr_pose,match", [(0.0, True), (1e-3, True), (0.0, False)])
+def test_a_method_step_looks_the_sky_up_once_along_its_jittered_rays(synth_scene, monkeypatch, lr_pose, match):
     """A method step (appearance_crop 0.5: the match reads a window) looks the sky up once, along
     a jittered ray through every pixel of the view, and the image it trains is the render's
     Gaussians over the gained cubemap's lookup along those rays (to float rounding: the gain
     applied after the lookup). Under pose refinement the render's rays are the corrected
-    camera's: two lookups, the match's along the pixel centres of the photo's camera."""
+    camera's: two lookups, the match's along the pixel centres of the photo's camera. Without
+    the sky colour match: the render's lookup alone."""
     import warpsky.model
     import warpsky.models
 
     cfg = preset("fast").replace(iterations=6, max_side=32, appearance_crop=0.5, lr_pose=lr_pose)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, sky_colour_match=match))
     trainer = Trainer(open_scene(synth_scene, cfg), cfg)
     trainer.train_step()
     looked, composed, apps = [], [], []
@@ -171,7 +174,10 @@ def test_a_method_step_looks_the_sky_up_once_along_its_jittered_rays(synth_scene
     (v, app), = apps
     h, w = v["height"], v["width"]
     (_, _, sky), = composed
-    if lr_pose == 0:
+    if not match:
+        (rays,) = looked
+        assert rays.shape == (h * w, 3) and app.sky_seen is None and app.sky_gain is None
+    elif lr_pose == 0:
         (rays,) = looked
         assert rays.shape == (h * w, 3)
         centres = warpsky.models.pixel_ray_directions(v["viewmat"], v["K"], w, h, unit=False).reshape(-1, 3)

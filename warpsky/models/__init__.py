@@ -32,6 +32,7 @@ the SH (:func:`~warpsky.models.appearance.affine_colors`).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Iterator
 
@@ -329,9 +330,7 @@ class SkyAwareModel(nn.Module):
         seen = looked[0][None] if one else torch.stack(looked)
         predicted = seen if columns == slice(None) else seen[:, :, columns]
         gain, level = sky_match(photo.permute(0, 2, 3, 1), predicted, sky_mask[:, 0])
-        app = self._compose(l_s, l_b, raw, gain, level)
-        app.sky_seen = seen * gain[:, None, None, :]
-        return app
+        return dataclasses.replace(self._compose(l_s, l_b, raw, gain, level), sky_seen=seen * gain[:, None, None, :])
 
     def init_features(self, means: torch.Tensor) -> torch.Tensor | None:
         """Initial per-Gaussian features F [N, feature_dim] for means [N, 3]; None without F."""

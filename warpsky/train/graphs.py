@@ -16,7 +16,8 @@ The encoders' input changes size from step to step (the photo's aspect and, with
 ``input_size`` x ``input_size``, the valid size given as a device tensor
 (:meth:`PhotoEncoder.embed <warpsky.models.encoders.PhotoEncoder.embed>`, the same values as the
 unpadded input to float rounding); the mask multiply and the resize stay eager (no gradient
-flows into the photo), both encoders' at once. The appearance MLP's rows are the Gaussians, whose number changes at
+flows into the photo), both encoders' at once. The neural sky runs in the encoders' graph where
+there are photo encoders. The appearance MLP's rows are the Gaussians, whose number changes at
 every refine: its graph (:class:`MLPGraphs`) is captured once the refines are over.
 
 What keeps a replay right (tests/test_graphs.py checks values and gradients against the eager
@@ -25,8 +26,8 @@ modules on CUDA, over optimiser steps):
 - **One replay of each graph between two optimiser steps.** A graphed backward hands autograd
   and the parameters its static gradient buffers, which the next replay overwrites (as torch's
   own graphed callables do; pytorch/pytorch issue 181723), so two replays before an optimiser
-  step would lose the first one's gradients. The trainer captures only where a process renders one photo a step, and
-  clears the gradients (``set_to_none``) after each step.
+  step would lose the first one's gradients. The trainer captures only where a process renders
+  one photo a step, and clears the gradients (``set_to_none``) after each step.
 - **Only in the training step.** The outputs are static buffers too, overwritten by the next
   replay, so :meth:`SkyAwareModel.parts <warpsky.models.SkyAwareModel.parts>` routes the calls to
   the graphs only inside the trainer's appearance; evaluations, previews and renders (which may
@@ -151,24 +152,6 @@ class _Replay(torch.autograd.Function):
         return (None, None, *out)
 
 
-def graph_module(module: nn.Module, samples: tuple[torch.Tensor, ...], num_warmup_iters: int = 3) -> GraphedModule:
-    """:class:`GraphedModule` of ``module`` on ``samples`` (the capture function of
-    :class:`MLPGraphs` and :func:`capture_parts`)."""
-    return GraphedModule(module, samples, num_warmup_iters)
-
-
-class _Call(nn.Module):
-    """Calls ``part`` (registered, so its parameters are this module's): torch patches this
-    wrapper's ``forward`` with the graph, so the part itself stays eager for everyone else."""
-
-    def __init__(self, part: nn.Module):
-        super().__init__()
-        self.part = part
-
-    def forward(self, *args: torch.Tensor) -> torch.Tensor:
-        return self.part(*args)
-
-
 class _PaddedEncoders(nn.Module):
     """The sky and building photo encoders on their inputs stacked and zero-padded to a fixed
     size, ``valid`` [2] (h, w) their size before the padding: (x [2, 3, S, S]: the sky
@@ -232,8 +215,9 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
     :meth:`SkyAwareModel.parts`: ``"encoders"`` ((photo [1, 3, H, W], sky_mask, static_mask
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
     sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
-    :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures
-    once the refines are over) where it has the MLP; {} with none of them. Each takes one image's
+    :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and
+    ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures once the
+    refines are over) where it has the MLP; {} with none of them. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -251,16 +235,16 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
     grad = networks.photo_encoders
     if networks.sky is not None and not networks.photo_encoders:
         names.append("sky")
-        parts.append(_Call(networks.sky))
+        parts.append(networks.sky)
         samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),))
     if networks.fine_sky is not None:
         L = networks.sky.size
         names.append("fine_sky")
-        parts.append(_Call(networks.fine_sky))
+        parts.append(networks.fine_sky)
         samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),
                         torch.full((1, 6, 3, L, L), 0.5, **like, requires_grad=True)))
     mlp = {"appearance_mlp": MLPGraphs(networks.appearance_mlp)} if networks.appearance_mlp is not None else {}
-    graphed = {name: graph_module(part, sample, warmup) for name, part, sample in zip(names, parts, samples)}
+    graphed = {name: GraphedModule(part, sample, warmup) for name, part, sample in zip(names, parts, samples)}
     if "encoders" in graphed:
         graphed["encoders"] = _EncodersCall(graphed["encoders"], networks)
         if networks.sky is not None:
@@ -292,10 +276,10 @@ class MLPGraphs:
     one capture a run. Graphs captured at each new count, tried first (rows padded to buckets),
     kept every dropped graph's memory (the method's 1,000-step run peaked at 1,644 MB against 763
     without them, H200, 2026-12-25 02:40 UTC; a collection did not free them), which a single
-    graph of the step's own activations does not. ``capture_fn``: :func:`graph_module` (a
+    graph of the step's own activations does not. ``capture_fn``: :class:`GraphedModule` (a
     stand-in lets the CPU tests follow the routing)."""
 
-    def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = graph_module):
+    def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = GraphedModule):
         self.mlp, self.warmup, self.capture_fn = mlp, warmup, capture_fn
         self._graph: Callable | None = None
         self.rows: int | None = None  # N of the graph
@@ -315,7 +299,7 @@ class MLPGraphs:
         if self.mlp.feature_dim:
             samples.append(torch.zeros(n, self.mlp.feature_dim, **like, requires_grad=True))
         samples.append(torch.zeros(self.mlp.image_in.in_features, **like, requires_grad=True))
-        self._graph = self.capture_fn(_MLPInputs(self.mlp), tuple(samples), num_warmup_iters=self.warmup)
+        self._graph = self.capture_fn(_MLPInputs(self.mlp), tuple(samples), self.warmup)
         self.rows = n
 
     def __call__(self, colors: torch.Tensor, features: torch.Tensor | None, code: torch.Tensor) -> torch.Tensor:

@@ -282,8 +282,8 @@ class Trainer:
             if n == 0:
                 self.photos.prefetch(self._upcoming([batch[s] for s in slots[1:]]))
             # one sky lookup along the jittered rays for the sky colour match and the render, unless
-            # the render's rays are those of the corrected camera (pose refinement)
-            share = model.has_sky and "pose_delta" not in v
+            # there is no match or the render's rays are those of the corrected camera (pose refinement)
+            share = model.has_sky and model.networks.config.sky_colour_match and "pose_delta" not in v
             generator = self._jitter_generator(slot)
             with model.networks.parts(self.graphs) if self.graphs else contextlib.nullcontext():
                 app = model.view_appearance(v, columns=self._appearance_columns(v["width"], slot), jitter=share,
