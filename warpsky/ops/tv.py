@@ -4,12 +4,14 @@ edges (differentiable), and its torch twin: the TV term of the sky-aware loss
 
 * :func:`cube_tv` runs the Warp kernels (``warpsky.kernels.tv``) on the cubemap's device,
   reading the padded faces' border straight from the cubemap: one launch and one sum forward,
-  one zero fill and one launch backward, exact in float32. It replaced a gather of the padded
+  one launch backward (no atomics), exact in float32. It replaced a gather of the padded
   faces (a copy into face-major order, an index_select, and their backward: zeros, an
   index_add and a copy) before kernels on the gathered rings; before those, a 2 x 2
   convolution, which cuDNN ran in TF32 on CUDA (10 mantissa bits before the difference of two
   close values) and which cost about 0.7 ms a method step with its layout conversions
-  (docs/benchmarks.md, "Fifth round").
+  (docs/benchmarks.md, "Fifth round"). On the CPU (2-core VM, 2026-12-25) the default sky's
+  8 x 256^2 texels take 12 ms forward and 42 ms forward and backward, against 23 and 51 ms for
+  the gathered rings.
 * :func:`ring_tv_torch` is the twin on the padded faces of
   :func:`~warpsky.ops.cubemap.padded_rings` (any float dtype; the float64 path and the tests').
 """
@@ -28,9 +30,23 @@ from .interop import on_stream, to_warp, warp_device
 
 
 @functools.lru_cache(maxsize=8)
-def _source(L: int, device: torch.device) -> torch.Tensor:
-    """int32 [6 (L+2)^2]: the face texel each padded position copies (``border_source``)."""
-    return border_source(L, device)[0].to(torch.int32)
+def _tables(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """int32 (``source`` [6 (L+2)^2]: the face texel each padded position copies
+    (``border_source``); ``copies`` [6 L^2, K]: the border positions (not the ring corners,
+    which are in no pair) that copy each face texel, -1 past the last)."""
+    source = border_source(L, device)[0]
+    n = L + 2
+    a, b = torch.arange(n, device=device).view(n, 1), torch.arange(n, device=device).view(1, n)
+    border = ((a == 0) | (a == n - 1)) ^ ((b == 0) | (b == n - 1))  # the ring minus its corners
+    positions = (torch.arange(6, device=device).view(6, 1, 1) * n * n + a * n + b)[border.expand(6, n, n)]
+    texels = source[positions]
+    order = torch.argsort(texels, stable=True)
+    texels, positions = texels[order], positions[order]
+    first = torch.searchsorted(texels, texels)  # each copy's rank among its texel's copies
+    rank = torch.arange(texels.numel(), device=device) - first
+    copies = torch.full((6 * L * L, int(rank.max()) + 1), -1, dtype=torch.int64, device=device)
+    copies[texels, rank] = positions
+    return source.to(torch.int32), copies.to(torch.int32)
 
 
 class _CubeTV(torch.autograd.Function):
@@ -38,24 +54,25 @@ class _CubeTV(torch.autograd.Function):
     def forward(ctx, faces: torch.Tensor, scale: float) -> torch.Tensor:
         faces = faces.detach().contiguous()  # [B 6, C, L, L]
         m, L = faces.shape[0] * faces.shape[1], faces.shape[-1]
-        source = _source(L, faces.device)
+        source, copies = _tables(L, faces.device)
         partial = torch.empty(m, L + 1, dtype=torch.float32, device=faces.device)
         with on_stream(faces.device):
             wp.launch(cube_tv_rows, dim=(m, L + 1), inputs=[to_warp(faces), to_warp(source), float(scale)],
                       outputs=[to_warp(partial)], device=warp_device(faces.device))
-        ctx.save_for_backward(faces, source)
+        ctx.save_for_backward(faces, source, copies)
         ctx.scale = float(scale)
         return partial.sum()
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
-        faces, source = ctx.saved_tensors
-        grad = torch.zeros_like(faces)
+        faces, source, copies = ctx.saved_tensors
+        grad = torch.empty_like(faces)  # every texel written once
         L = faces.shape[-1]
         with on_stream(faces.device):
-            wp.launch(cube_tv_backward, dim=(faces.shape[0] * faces.shape[1], L + 2, L + 2),
-                      inputs=[to_warp(faces), to_warp(source), ctx.scale, to_warp(grad_out.float().reshape(1))],
+            wp.launch(cube_tv_backward, dim=(faces.shape[0] * faces.shape[1], L),
+                      inputs=[to_warp(faces), to_warp(source), to_warp(copies), ctx.scale,
+                              to_warp(grad_out.float().reshape(1))],
                       outputs=[to_warp(grad)], device=warp_device(faces.device))
         return grad, None
 
