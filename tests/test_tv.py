@@ -56,8 +56,8 @@ def test_warp_matches_the_float64_twin(device, shape, scale):
 
 
 def test_warp_reads_a_strided_cubemap_as_its_values(device):
-    """A permuted (non-contiguous) cubemap view gives the contiguous copy's gradient (to float
-    rounding)."""
+    """A permuted (non-contiguous) cubemap view gives the contiguous copy's gradient, bit for bit
+    (the backward gathers: no atomic sums in any order)."""
     g = torch.Generator().manual_seed(5)
     base = torch.rand(6, 8, 8, 3, generator=g).to(device)
     view = base.permute(0, 3, 1, 2).requires_grad_(False)
@@ -65,7 +65,7 @@ def test_warp_reads_a_strided_cubemap_as_its_values(device):
     b = view.contiguous().requires_grad_(True)
     ga = torch.autograd.grad(cube_tv(a), a)[0]
     gb = torch.autograd.grad(cube_tv(b), b)[0]
-    torch.testing.assert_close(ga, gb, rtol=1e-6, atol=1e-6)  # CUDA's atomic adds come in any order
+    torch.testing.assert_close(ga, gb, rtol=0, atol=0)  # no atomics: the same bits
 
 
 def test_warp_rejects_what_is_not_cubemaps(device):
