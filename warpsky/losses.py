@@ -16,7 +16,7 @@ from warpsky.config import LossConfig
 from warpsky.ops.cubemap import padded_rings
 from warpsky.ops.pixel_losses import PixelLosses, pixel_losses
 from warpsky.ops.ssim import ssim_map
-from warpsky.ops.tv import cube_tv, ring_tv_torch
+from warpsky.ops.tv import check_cubemaps, cube_tv, ring_tv_torch
 
 
 def masked_dssim(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, window: int = 11) -> torch.Tensor:
@@ -74,8 +74,7 @@ def total_variation(cubemap: torch.Tensor, seamless: bool = True) -> torch.Tenso
     the one-texel border of :func:`~warpsky.ops.cubemap.padded_rings` (:func:`_seamless_tv`);
     without it, only pairs inside faces.
     """
-    if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
-        raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
+    check_cubemaps(cubemap)
     if seamless:
         return _seamless_tv(cubemap)
     dx = cubemap[..., :, 1:] - cubemap[..., :, :-1]

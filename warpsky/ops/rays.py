@@ -3,8 +3,9 @@
 
 The torch formula there takes about six ops, a triangular solve among them: 0.59 ms of host time
 a call on an H200's host, where a Warp launch with two array views costs about 34 us (an H100's
-host); a method step draws the rays twice (the sky colour match's and the sky pass's). In-process
-A/B on an H100, 2026-12-25: the method's step 7-8 % shorter (docs/benchmarks.md, seventh round)."""
+host); a method step draws its sky rays once (the sky colour match and the render share them),
+renders and evaluations once a view. In-process A/B on an H100, 2026-12-25, when a method step
+drew them twice: the method's step 7-8 % shorter (docs/benchmarks.md, seventh round)."""
 
 from __future__ import annotations
 

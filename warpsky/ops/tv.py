@@ -77,6 +77,12 @@ class _CubeTV(torch.autograd.Function):
         return grad, None
 
 
+def check_cubemaps(cubemap: torch.Tensor) -> None:
+    """ValueError unless ``cubemap`` is cubemaps [..., 6, C, L, L] (square faces)."""
+    if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
+        raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
+
+
 def cube_tv(cubemap: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     """``scale`` times the sum over the cubemaps [..., 6, C, L, L] (float32, any device) of the
     squared differences of their TV pairs, inside each face and across its edges
@@ -84,8 +90,7 @@ def cube_tv(cubemap: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     :func:`~warpsky.ops.cubemap.padded_rings`), the scale applied in the kernels (no op for it):
     [] float32, differentiable w.r.t. ``cubemap``. No host sync. ValueError for a shape that is
     not cubemaps or a dtype other than float32."""
-    if cubemap.ndim < 4 or cubemap.shape[-4] != 6 or cubemap.shape[-1] != cubemap.shape[-2]:
-        raise ValueError(f"cubemap must be [..., 6, C, L, L], got {tuple(cubemap.shape)}")
+    check_cubemaps(cubemap)
     if cubemap.dtype != torch.float32:
         raise ValueError(f"cube_tv takes a float32 cubemap (ring_tv_torch any float dtype), got {cubemap.dtype}")
     return _CubeTV.apply(cubemap.reshape(-1, *cubemap.shape[-3:]), scale)
