@@ -66,20 +66,36 @@ def test_state_round_trip():
 
 
 def test_probe_flags_exactly_the_non_finite_gradients():
-    """probe's float64 norms are finite exactly when every element is: a gradient of huge finite
-    values (whose float32 square sum would overflow) passes, NaN and inf do not, and gradients
-    that are None are left out."""
+    """probe's flag is set exactly when an element of a gradient present is NaN or infinite: a
+    gradient of huge finite values (whose float32 square sum would overflow) passes, NaN and inf
+    do not, gradients that are None are left out, and the gradients keep their values; judge
+    names the first parameter at fault."""
     params = {name: torch.nn.Parameter(torch.zeros(4)) for name in ("big", "nan", "inf", "none")}
     params["big"].grad = torch.full((4,), 3e38)
     params["nan"].grad = torch.tensor([0.0, float("nan"), 0.0, 0.0])
     params["inf"].grad = torch.tensor([0.0, 0.0, -float("inf"), 0.0])
+    before = {name: p.grad.clone() for name, p in params.items() if p.grad is not None}
     names, values = StepGuard.probe(torch.tensor(2.5), params.items())
-    assert names == ["loss", "big", "nan", "inf"]
-    assert [(x.dtype, x.shape) for x in values] == [(torch.float64, (1,)), (torch.float64, (3,))]
-    v = torch.cat(values).tolist()
-    assert v[0] == 2.5 and v[1] == pytest.approx(6e38, rel=1e-6)
-    assert v[2] != v[2] and v[3] == float("inf")
+    assert names == ["loss", "gradients"]
+    assert [(x.dtype, x.shape) for x in values] == [(torch.float64, (1,)), (torch.float64, (1,))]
+    assert torch.cat(values).tolist() == [2.5, 1.0]
+    for name, g in before.items():
+        torch.testing.assert_close(params[name].grad, g, rtol=0, atol=0, equal_nan=True)
+    _, finite = StepGuard.probe(torch.tensor(2.5), [("big", params["big"]), ("none", params["none"])])
+    assert torch.cat(finite).tolist() == [2.5, 0.0]
     guard = StepGuard()
-    assert guard.judge(7, names, v, params.items()).action == "skip"
+    assert guard.judge(7, names, torch.cat(values).tolist(), params.items()).action == "skip"
     assert guard.events == [{"step": 7, "event": "skip", "non_finite": "nan"}]
     assert all(p.grad is None for p in params.values())
+
+
+def test_probe_checks_gradients_of_every_dtype():
+    """Gradients of two dtypes (the fused check takes one a call): a NaN in the float64 one is
+    found, and named."""
+    a, b = torch.nn.Parameter(torch.zeros(3)), torch.nn.Parameter(torch.zeros(2, dtype=torch.float64))
+    a.grad, b.grad = torch.ones(3), torch.tensor([1.0, float("nan")], dtype=torch.float64)
+    names, values = StepGuard.probe(torch.tensor(1.0), [("a", a), ("b", b)])
+    assert torch.cat(values).tolist() == [1.0, 1.0]
+    guard = StepGuard()
+    assert guard.judge(0, names, torch.cat(values).tolist(), [("a", a), ("b", b)]).action == "skip"
+    assert guard.events[-1]["non_finite"] == "b"

@@ -2,11 +2,14 @@
 parameters, and a run that keeps failing goes back to its last good state, saying so.
 
 Per step, after ``backward()`` and before the optimizers step, the guard looks at the loss and
-every gradient: :meth:`StepGuard.probe` queues, on the device, one float64 value per tensor
-(the loss, and each gradient's L2 norm accumulated in float64, which is finite exactly when
-every element is, float32 values being far below float64's range), and :meth:`StepGuard.judge`
-reads them once they are on the host (the trainer reads them with its loss terms, in the step's
-one read back); :meth:`StepGuard.check` does both:
+every gradient: :meth:`StepGuard.probe` queues, on the device, two values: the loss (float64)
+and a flag that one fused check over all the gradients sets where any element is not finite
+(torch's ``_amp_foreach_non_finite_check_and_unscale_``, which ``torch.amp.GradScaler`` uses,
+with a scale of 1: a few launches in all, where a norm per gradient and their stack cost about
+0.3 ms of host time a method step on an H200, 2026-12-25); :meth:`StepGuard.judge` reads them
+once they are on the host (the trainer reads them with its loss terms, in the step's one read
+back) and, only when the flag is set, looks for the first gradient at fault to name it;
+:meth:`StepGuard.check` does both:
 
 - all finite: the step goes ahead ("ok"); every ``snapshot_every`` good steps the caller is
   asked to keep a snapshot (:attr:`Verdict.snapshot`);
@@ -54,23 +57,36 @@ class StepGuard:
     @staticmethod
     def probe(loss: torch.Tensor,
               named_params: Iterable[tuple[str, torch.Tensor]]) -> tuple[list[str], list[torch.Tensor]]:
-        """(names, values): "loss" and the loss, then the name and the float64 L2 norm of every
-        gradient present (G of them); the values as float64 tensors on the device, the loss
-        [1] (a view of a float64 loss) and the norms [G] (when G > 0), for the caller to read
-        back with its own values in one ``torch.cat``. No host sync: one fused norm launch for
-        all gradients and their stack."""
-        named = [(name, p.grad) for name, p in named_params if p.grad is not None]
-        values = [loss.detach().reshape(1).double()]
-        if named:
-            values.append(torch.stack(torch._foreach_norm([g for _, g in named], 2, dtype=torch.float64)))
-        return ["loss", *(name for name, _ in named)], values
+        """(names, values): ``["loss", "gradients"]`` and, as float64 tensors on the device for
+        the caller to read back with its own values in one ``torch.cat``, the loss [1] and [1]
+        a flag, 1 where an element of a gradient present is NaN or infinite, else 0 (also 0
+        with no gradient). No host sync; the gradients keep their values (multiplied by 1)."""
+        grads = [p.grad for _, p in named_params if p.grad is not None]
+        found = loss.new_zeros(1, dtype=torch.float32)
+        one = found.new_ones(1)
+        by_dtype: dict[torch.dtype, list[torch.Tensor]] = {}
+        for g in grads:
+            by_dtype.setdefault(g.dtype, []).append(g)
+        for group in by_dtype.values():  # the fused check takes one dtype a call
+            torch._amp_foreach_non_finite_check_and_unscale_(group, found, one)
+        return ["loss", "gradients"], [loss.detach().reshape(1).double(), found.double()]
 
     def judge(self, step: int, names: list[str], values: list[float],
               named_params: Iterable[tuple[str, torch.Tensor]]) -> Verdict:
-        """Judge one step (module doc) from the host ``values`` of :meth:`probe`'s ``names``. On
-        "skip"/"rollback" the gradients of ``named_params`` are set to None, so no optimizer moves
-        with them."""
-        bad = next((name for name, v in zip(names, values) if not math.isfinite(v)), None)
+        """Judge one step (module doc) from the host ``values`` of :meth:`probe`'s ``names``. A
+        non-finite gradient is named by its parameter (found then, with a host sync a gradient).
+        On "skip"/"rollback" the gradients of ``named_params`` are set to None, so no optimizer
+        moves with them."""
+        named_params = list(named_params)
+        bad = None
+        for name, v in zip(names, values):
+            if name == "gradients" and v != 0:
+                bad = next((n for n, p in named_params if p.grad is not None and not bool(torch.isfinite(p.grad).all())),
+                           "gradients")
+            elif name != "gradients" and not math.isfinite(v):
+                bad = name
+            if bad is not None:
+                break
         if bad is None:
             self.bad_in_row = 0
             self.good_steps += 1
