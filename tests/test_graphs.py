@@ -105,8 +105,9 @@ class _SpyCapture:
     def __init__(self):
         self.samples, self.replays = [], 0
 
-    def __call__(self, module, samples, num_warmup_iters):
+    def __call__(self, module, samples, num_warmup_iters, rows=()):
         self.samples.append([tuple(t.shape) for t in samples])
+        self.rows = rows
 
         def replay(*args):
             self.replays += 1
@@ -114,10 +115,23 @@ class _SpyCapture:
         return replay
 
 
-def test_mlp_graphs_run_the_graph_at_its_count_only():
-    """MLPGraphs (on the CPU, with a stand-in capture): the eager MLP before the capture and at
-    any other count, the graph at the captured one (fed (colors, features, code) of its shapes),
-    the same values either way; a second capture is refused."""
+def test_mlp_graph_capacities_grow_by_sqrt_two_from_4096():
+    """MLPGraphs.capacity: 4,096 rows up to 4,096 Gaussians, then steps of about sqrt(2) in
+    multiples of 256, each the smallest of them that holds n."""
+    caps = [MLPGraphs.capacity(n) for n in (1, 4096, 4097, 5888, 5889, 1_000_000)]
+    assert caps[:5] == [4096, 4096, 5888, 5888, 8448]
+    steps = [4096]
+    while steps[-1] < 1_000_000:
+        steps.append(MLPGraphs.capacity(steps[-1] + 1))
+    assert caps[5] == steps[-1] and len(steps) == 17
+    assert all(b % 256 == 0 and 1.40 < b / a < 1.45 for a, b in zip(steps, steps[1:]))
+
+
+def test_mlp_graphs_run_the_graph_up_to_its_rows():
+    """MLPGraphs (on the CPU, with a stand-in capture): the eager MLP before the capture and
+    above the graph's rows, the graph at its rows and fewer (fed (colors, features, code), the
+    colours and features its row inputs), the same values either way; a second capture takes
+    the first one's place; fits() holds from just over half the rows to all of them."""
     torch.manual_seed(0)
     mlp = AppearanceMLP(9, 24, 32)
     spy = _SpyCapture()
@@ -125,38 +139,54 @@ def test_mlp_graphs_run_the_graph_at_its_count_only():
     g = torch.Generator().manual_seed(3)
     colors, feats, code, _ = _mlp_case(500, g)
     before = graphs(colors, feats, code)
-    assert not graphs.captured and spy.replays == 0
+    assert not graphs.captured and spy.replays == 0 and not graphs.fits(500)
     graphs.capture(500)
     assert graphs.captured and graphs.rows == 500 and spy.samples == [[(500, 3), (500, 9), (24,)]]
+    assert spy.rows == (0, 1)
+    assert [graphs.fits(n) for n in (250, 251, 500, 501)] == [False, True, True, False]
     torch.testing.assert_close(graphs(colors, feats, code), before, rtol=0, atol=0)
-    assert spy.replays == 1
-    other = _mlp_case(499, g)[:3]
-    torch.testing.assert_close(graphs(*other), mlp(*other), rtol=0, atol=0)
-    assert spy.replays == 1
-    with pytest.raises(ValueError, match="already captured"):
-        graphs.capture(499)
+    fewer = _mlp_case(499, g)[:3]
+    torch.testing.assert_close(graphs(*fewer), mlp(*fewer), rtol=0, atol=0)
+    assert spy.replays == 2
+    more = _mlp_case(501, g)[:3]
+    torch.testing.assert_close(graphs(*more), mlp(*more), rtol=0, atol=0)
+    assert spy.replays == 2
+    graphs.capture(700)
+    assert graphs.rows == 700 and graphs.captures == 2 and spy.samples[1][0] == (700, 3)
+    graphs(*more)
+    assert spy.replays == 3
 
 
-def test_trainer_captures_the_mlp_graph_once_the_refines_are_over(synth_scene):
-    """Trainer._prepare_mlp_graph (on the CPU, with a stand-in capture routed as on CUDA): no
-    capture while the strategy still refines, one at the first step past refine_stop, at that
-    step's number of Gaussians, replayed at every later step; the losses step for step those of
-    a trainer without it."""
-    cfg = preset("fast").replace(iterations=8, max_side=24, refine_start=1, refine_stop=4, refine_every=2)
+def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
+    """Trainer._prepare_mlp_graph (on the CPU, with a stand-in capture routed as on CUDA): a
+    capture at the first step, at the capacity of its Gaussians, another only when a refine
+    leaves them outside what the graph fits; the graph replayed at every step; the losses step
+    for step those of a trainer without it."""
+    cfg = preset("fast").replace(iterations=8, max_side=24, refine_start=1, refine_stop=6, refine_every=2)
     rows = []
     spy = _SpyCapture()
     for graphed in (True, False):
         trainer = Trainer(open_scene(synth_scene, cfg), cfg)
         if graphed:
             trainer.graphs = {"appearance_mlp": MLPGraphs(trainer.model.networks.appearance_mlp, capture_fn=spy)}
-        losses = []
-        for step in range(8):
-            losses.append(trainer.train_step()["total"])
-            if graphed:
-                assert spy.replays == max(0, step - 3) and len(spy.samples) == (step >= 4)
-                if step == 4:
-                    assert spy.samples[0][0] == (trainer.model.num_gaussians, 3)
+            MLPGraphs.SMALLEST = 16  # small enough for the refines of the synthetic scene to outgrow
+        losses, counts, captures, expected = [], [], 0, None
+        try:
+            for step in range(8):
+                n = trainer.model.num_gaussians
+                losses.append(trainer.train_step()["total"])
+                if graphed:
+                    if expected is None or not expected // 2 < n <= expected:
+                        expected, captures = MLPGraphs.capacity(n), captures + 1
+                    mlp = trainer.graphs["appearance_mlp"]
+                    assert mlp.rows == expected and len(spy.samples) == captures
+                    assert spy.samples[-1][0] == (expected, 3) and spy.replays == step + 1
+                    counts.append(n)
+        finally:
+            MLPGraphs.SMALLEST = 4096
         rows.append(losses)
+        if graphed:
+            assert len(set(counts)) > 1 and captures > 1, counts  # the refines changed the count and a capture followed
     assert rows[0] == rows[1]
 
 
@@ -281,9 +311,10 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
 
 @needs_cuda
 def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
-    """MLPGraphs captured at 5,000 Gaussians, through four Adam steps, against an eager copy, in
+    """MLPGraphs captured at 5,000 rows, through five Adam steps, against an eager copy, in
     float64: the residual, the gradients of the colours, features, code and every weight, and
-    the weights after each step, to 1e-10; a call of 4,999 rows runs the eager MLP."""
+    the weights after each step, to 1e-10, at 5,000 Gaussians and fewer (through the graph, the
+    rows past them zero, also after a call of more) and at 5,001 (eager)."""
     torch.manual_seed(0)
     mlp = AppearanceMLP(9, 24, 32).cuda().double()
     with torch.no_grad():
@@ -293,12 +324,16 @@ def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     graphs.capture(5000)
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (mlp, eager)]
     g = torch.Generator().manual_seed(4)
-    for step, n in enumerate((5000, 5000, 4999, 5000)):
+    via_graph = []
+    for step, n in enumerate((5000, 4999, 3000, 5001, 4000)):
         colors, feats, code, cotangent = _mlp_case(n, g, device="cuda", dtype=torch.float64)
         results = []
         for model, call in ((mlp, graphs), (eager, eager)):
             x = [t.detach().clone().requires_grad_(True) for t in (colors, feats, code)]
             out = call(*x)
+            if call is graphs:  # a replay's output lies on the graph's static buffer
+                via_graph.append(out.untyped_storage().data_ptr()
+                                 == graphs._graph.outputs[0].untyped_storage().data_ptr())
             (out * cotangent).sum().backward()
             results.append((out.detach().clone(), [t.grad for t in x], [p.grad.clone() for p in model.parameters()]))
         (out_g, in_g, w_g), (out_e, in_e, w_e) = results
@@ -310,6 +345,7 @@ def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
             opt.zero_grad(set_to_none=True)
         for a, b in zip(mlp.parameters(), eager.parameters()):
             torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+    assert via_graph == [True, True, True, False, True] and graphs.captures == 1
 
 
 def _first_step_gradients(trainer: Trainer) -> dict[str, torch.Tensor]:

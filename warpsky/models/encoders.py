@@ -53,7 +53,7 @@ class PhotoEncoder(nn.Module):
         return resize_longer_side(photo * mask, self.input_size)
 
     def embed(self, x: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
-        """Embedding [B, embedding_dim] of a :meth:`prepare`\ d input ``x`` [B, 3, h, w].
+        """Embedding [B, embedding_dim] of an input ``x`` [B, 3, h, w] made by :meth:`prepare`.
 
         ``valid`` [2] int64 (h, w) on x's device: ``x`` is that input zero-padded at the bottom
         and right to a larger fixed size, and the result is the unpadded one's (to float

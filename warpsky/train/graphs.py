@@ -18,7 +18,8 @@ The encoders' input changes size from step to step (the photo's aspect and, with
 unpadded input to float rounding); the mask multiply and the resize stay eager (no gradient
 flows into the photo), both encoders' at once. The neural sky runs in the encoders' graph where
 there are photo encoders. The appearance MLP's rows are the Gaussians, whose number changes at
-every refine: its graph (:class:`MLPGraphs`) is captured once the refines are over.
+every refine: its graph (:class:`MLPGraphs`) has room for more rows than there are, the rest
+zero, and is captured again, larger, when the Gaussians outgrow it.
 
 What keeps a replay right (tests/test_graphs.py checks values and gradients against the eager
 modules on CUDA, over optimiser steps):
@@ -39,6 +40,7 @@ modules on CUDA, over optimiser steps):
 from __future__ import annotations
 
 import functools
+import math
 from typing import Callable
 
 import torch
@@ -67,11 +69,25 @@ class GraphedModule:
     buffer itself where ``.grad`` is None, else added to it (a parameter that the step also
     uses outside the graph, as the TV loss reads the sky's texels). Those buffers belong to the
     graph, so as with torch's graphs the rules of the module doc hold: one replay between two
-    optimiser steps, and the gradients cleared (set to None) after each."""
+    optimiser steps, and the gradients cleared (set to None) after each.
 
-    def __init__(self, module: nn.Module, samples: tuple[torch.Tensor, ...], warmup: int = 3):
+    ``rows``: the indices of the inputs whose first dimension counts rows (the appearance MLP's
+    Gaussians), of one size in ``samples``, the graph's capacity. A call may give them with any
+    n rows up to it: they fill the static inputs' first n rows, the rest kept zero, and every
+    output of the capacity's first size (a row output) comes back as its first n rows, its
+    cotangent padded with zeros; the row inputs' gradients are their first n rows. A row's
+    values reach no other row's outputs (as in a per-row MLP), so the padding changes nothing
+    but the float rounding of the parameters' gradients, sums over more (zero) terms."""
+
+    def __init__(self, module: nn.Module, samples: tuple[torch.Tensor, ...], warmup: int = 3,
+                 rows: tuple[int, ...] = ()):
         self.params = tuple(p for p in module.parameters() if p.requires_grad)
         self.inputs = tuple(s.detach().clone().requires_grad_(s.requires_grad) for s in samples)
+        self.row_inputs = frozenset(rows)
+        self.capacity = samples[rows[0]].shape[0] if rows else None
+        if any(samples[i].shape[0] != self.capacity for i in rows):
+            raise ValueError(f"the row inputs {rows} differ in their first size: "
+                             f"{[tuple(samples[i].shape) for i in rows]}")
         self.grad_inputs = tuple(i for i, x in enumerate(self.inputs) if x.requires_grad)
         wrt = [self.inputs[i] for i in self.grad_inputs] + list(self.params)
         side = torch.cuda.Stream(self.inputs[0].device)
@@ -87,7 +103,8 @@ class GraphedModule:
         self.single = not isinstance(result, tuple)
         outs = _as_tuple(result)
         self.grad_outputs_of = tuple(i for i, o in enumerate(outs) if o.requires_grad)
-        self.grad_outputs = tuple(torch.empty_like(outs[i]) for i in self.grad_outputs_of)
+        self.row_outputs = frozenset(i for i, o in enumerate(outs) if rows and o.ndim and o.shape[0] == self.capacity)
+        self.grad_outputs = tuple(torch.zeros_like(outs[i]) for i in self.grad_outputs_of)
         with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool()):
             grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
                                         allow_unused=True)
@@ -95,6 +112,29 @@ class GraphedModule:
         self.anchor = _anchor(self.inputs[0].device)
         self.input_grads = grads[:len(self.grad_inputs)]
         self.param_grads = grads[len(self.grad_inputs):]
+        with torch.no_grad():
+            for i in self.row_inputs:
+                self.inputs[i].zero_()
+        self.filled = 0  # the row inputs' and row cotangents' rows past this are zero
+
+    def take_rows(self, inputs: tuple[torch.Tensor, ...]) -> int | None:
+        """The rows n of this call's row inputs (None without any); the static row inputs' and
+        row cotangents' rows from n on are made zero where an earlier call wrote them. ValueError
+        where the row inputs differ in rows or exceed the capacity."""
+        if self.capacity is None:
+            return None
+        counts = {inputs[i].shape[0] for i in self.row_inputs}
+        n = counts.pop()
+        if counts or n > self.capacity:
+            raise ValueError(f"row inputs of {sorted(counts | {n})} rows, for a graph of {self.capacity:,}")
+        if n < self.filled:
+            statics = [self.inputs[i] for i in self.row_inputs]
+            statics += [g for g, i in zip(self.grad_outputs, self.grad_outputs_of) if i in self.row_outputs]
+            with torch.no_grad():
+                for static in statics:
+                    static[n:self.filled].zero_()
+        self.filled = n
+        return n
 
     def __call__(self, *inputs: torch.Tensor):
         outs = _Replay.apply(self, self.anchor, *inputs)
@@ -126,12 +166,16 @@ class _Replay(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, graphed: GraphedModule, _anchor: torch.Tensor, *inputs: torch.Tensor):
-        for static, x in zip(graphed.inputs, inputs):
-            if static.data_ptr() != x.data_ptr():
+        n = graphed.take_rows(inputs)
+        for i, (static, x) in enumerate(zip(graphed.inputs, inputs)):
+            if i in graphed.row_inputs:
+                static[:n].copy_(x)
+            elif static.data_ptr() != x.data_ptr():
                 static.copy_(x)
         graphed.forward_graph.replay()
-        ctx.graphed = graphed
-        outs = tuple(o.detach() for o in graphed.outputs)  # new tensors on the static buffers
+        ctx.graphed, ctx.rows = graphed, n
+        # new tensors on the static buffers, the row outputs' first n rows
+        outs = tuple(o.detach()[:n] if i in graphed.row_outputs else o.detach() for i, o in enumerate(graphed.outputs))
         ctx.mark_non_differentiable(*(o for i, o in enumerate(outs) if i not in graphed.grad_outputs_of))
         return outs
 
@@ -139,16 +183,20 @@ class _Replay(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, *grads: torch.Tensor):
         graphed = ctx.graphed
+        n = ctx.rows
         for static, i in zip(graphed.grad_outputs, graphed.grad_outputs_of):
             if grads[i] is None:
                 static.zero_()
+            elif i in graphed.row_outputs:
+                static[:n].copy_(grads[i])
             elif static.data_ptr() != grads[i].data_ptr():
                 static.copy_(grads[i])
         graphed.backward_graph.replay()
         graphed.deliver()
         out = [None] * len(graphed.inputs)
         for i, g in zip(graphed.grad_inputs, graphed.input_grads):
-            out[i] = g.detach() if g is not None else None
+            if g is not None:
+                out[i] = g.detach()[:n] if i in graphed.row_inputs else g.detach()
         return (None, None, *out)
 
 
@@ -216,8 +264,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
     sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
     :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and
-    ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures once the
-    refines are over) where it has the MLP; {} with none of them. Each takes one image's
+    ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures, and captures
+    again as the Gaussians grow) where it has the MLP; {} with none of them. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -268,41 +316,64 @@ class _MLPInputs(nn.Module):
 class MLPGraphs:
     """(colors [N, 3], features [N, D] or None, image code [E]) -> colour residual [N, 3] of the
     appearance MLP ``mlp``, for :meth:`SkyAwareModel.parts <warpsky.models.SkyAwareModel.parts>`
-    (``"appearance_mlp"``): through one CUDA graph of N rows once :meth:`capture` d, else (before
-    it, and for any other N) the eager MLP.
+    (``"appearance_mlp"``): through one CUDA graph of ``rows`` >= N rows (the rows past N zero:
+    :class:`GraphedModule`'s ``rows``) once captured (:meth:`capture`), else (before it, and for more
+    than ``rows``) the eager MLP.
 
-    N changes at every refine, so the trainer captures the graph once the refines are over
-    (``refine_stop``, half of the default schedule), with no other thread working on the device:
-    one capture a run. Graphs captured at each new count, tried first (rows padded to buckets),
-    kept every dropped graph's memory (the method's 1,000-step run peaked at 1,644 MB against 763
-    without them, H200, 2026-12-25 02:40 UTC; a collection did not free them), which a single
-    graph of the step's own activations does not. ``capture_fn``: :class:`GraphedModule` (a
-    stand-in lets the CPU tests follow the routing)."""
+    N changes at every refine, so the trainer keeps the graph fitting N (:meth:`fits`), and
+    captures at :meth:`capacity` (N) where it does not: steps of a factor sqrt(2), so a run from
+    10k to 1M Gaussians captures about 13 times, and a call pads at most 41 % more rows. A new
+    capture drops the graph before it and hands its memory pool back to the device
+    (``torch.cuda.empty_cache``): graphs captured at each new count and kept took the method's
+    1,000-step run to 1,644 MB against 763 without them (H200, 2026-12-25 02:40 UTC).
+    ``capture_fn``: :class:`GraphedModule` (a stand-in lets the CPU tests follow the routing)."""
+
+    #: the smallest capacity, rows
+    SMALLEST = 4096
 
     def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = GraphedModule):
         self.mlp, self.warmup, self.capture_fn = mlp, warmup, capture_fn
         self._graph: Callable | None = None
-        self.rows: int | None = None  # N of the graph
+        self.rows: int | None = None  # the graph's capacity
+        self.captures = 0
 
     @property
     def captured(self) -> bool:
         return self._graph is not None
 
+    @classmethod
+    def capacity(cls, n: int) -> int:
+        """The rows of the graph captured for ``n`` Gaussians: the smallest SMALLEST * sqrt(2)^k
+        (rounded up to a multiple of 256) of at least n."""
+        rows = cls.SMALLEST
+        while rows < n:
+            rows = -(-round(rows * math.sqrt(2)) // 256) * 256
+        return rows
+
+    def fits(self, n: int) -> bool:
+        """Whether the graph serves ``n`` Gaussians as it should: captured, at least n rows, and
+        n more than half of them (fewer, after a large prune, wastes the padded work)."""
+        return self._graph is not None and self.rows // 2 < n <= self.rows
+
     def capture(self, n: int) -> None:
-        """Capture the graph of ``n`` Gaussians (once: ValueError after that). RuntimeError where
-        torch or the driver cannot capture."""
-        if self._graph is not None:
-            raise ValueError(f"the appearance MLP's graph is already captured (for {self.rows:,} Gaussians)")
+        """Capture the graph of ``n`` rows, in place of any before it (its memory handed back
+        first). RuntimeError where torch or the driver cannot capture."""
         weight = next(self.mlp.parameters())
+        if self._graph is not None:
+            self._graph, self.rows = None, None
+            if weight.device.type == "cuda":
+                torch.cuda.empty_cache()
         like = dict(device=weight.device, dtype=weight.dtype)
         samples = [torch.zeros(n, 3, **like, requires_grad=True)]
         if self.mlp.feature_dim:
             samples.append(torch.zeros(n, self.mlp.feature_dim, **like, requires_grad=True))
         samples.append(torch.zeros(self.mlp.image_in.in_features, **like, requires_grad=True))
-        self._graph = self.capture_fn(_MLPInputs(self.mlp), tuple(samples), self.warmup)
+        rows = (0, 1) if self.mlp.feature_dim else (0,)
+        self._graph = self.capture_fn(_MLPInputs(self.mlp), tuple(samples), self.warmup, rows=rows)
         self.rows = n
+        self.captures += 1
 
     def __call__(self, colors: torch.Tensor, features: torch.Tensor | None, code: torch.Tensor) -> torch.Tensor:
-        if self._graph is None or colors.shape[0] != self.rows:
+        if self._graph is None or colors.shape[0] > self.rows:
             return self.mlp(colors, features, code)
         return self._graph(colors, *([features] if self.mlp.feature_dim else []), code)

@@ -166,16 +166,19 @@ class Trainer:
             return {}
 
     def _prepare_mlp_graph(self) -> None:
-        """Capture the appearance MLP's graph (:class:`~warpsky.train.graphs.MLPGraphs`) at the
-        first step past the refines (``refine_stop``: the number of Gaussians changes no more),
-        after the photo store's decodes have settled; a failed capture warns and leaves the MLP
-        eager for the run."""
+        """Keep the appearance MLP's graph (:class:`~warpsky.train.graphs.MLPGraphs`) fitting
+        this step's number of Gaussians: where it does not (the first step, and after a refine
+        that outgrew it or pruned it below half), capture it at their
+        :meth:`~warpsky.train.graphs.MLPGraphs.capacity`, once the photo store's decodes have
+        settled (no other thread on the device during a capture); a failed capture warns and
+        leaves the MLP eager for the run."""
         mlp = self.graphs.get("appearance_mlp")
-        if mlp is None or mlp.captured or self.strategy.collects(self.step):
+        n = self.model.num_gaussians
+        if mlp is None or mlp.fits(n):
             return
         self.photos.settle()
         try:
-            mlp.capture(self.model.num_gaussians)
+            mlp.capture(mlp.capacity(n))
         except RuntimeError as e:
             warnings.warn(f"CUDA graph capture of the appearance MLP failed ({e}); it runs eager (--no-cuda-graphs "
                           "skips the attempt)", RuntimeWarning, stacklevel=3)
