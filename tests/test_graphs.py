@@ -12,8 +12,8 @@ from warpsky.config import ModelConfig, preset
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
-from warpsky.train.graphs import (GraphedModule, MLPGraphs, _EncodersCall, _PaddedEncoders, _SkyOfEncoders,
-                                  capture_parts)
+from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _EncodersCall, _PaddedAppearance,
+                                  _PaddedEncoders, _SkyOfEncoders, capture_parts)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -45,6 +45,68 @@ def _step_loss(encoders, sky, fine, photo, gain: torch.Tensor, weights: tuple[to
     cube = sky(l_s)
     l_sf = fine(l_s, cube * gain)
     return (cube * weights[0]).sum() + (l_sf * weights[1]).sum() + (l_b * weights[2]).sum()
+
+
+FIELDS = ("l_s", "l_b", "l_sf", "sky_cubemap", "sky_gain", "sky_level", "sky_seen")
+
+
+def _appearance_case(shape, columns, generator, **like):
+    """(photo, sky mask, static mask of ``columns``, jittered-like sky rays [1, H, W, 3]) of a
+    random photo of ``shape``; about a third of its pixels sky."""
+    photo, sky, static = _photo(shape, columns, generator, **like)
+    rays = torch.randn(1, *shape, 3, generator=generator).to(**like)
+    return photo, sky, static, rays
+
+
+def _appearance_loss(app, weights: dict[str, torch.Tensor]) -> torch.Tensor:
+    return sum((getattr(app, k) * w).sum() for k, w in weights.items() if getattr(app, k).requires_grad)
+
+
+def test_padded_appearance_gives_the_eager_values_and_gradients():
+    """_AppearanceCall over _PaddedAppearance run eager (the graph's module; on the CPU): for each
+    photo of PHOTOS in a canvas larger than all, every field of the Appearance (embeddings, the
+    gained cubemap, gain, level error, the sky seen along the rays) and every parameter's
+    gradient of a loss through them agree with SkyAwareModel.forward's own to float32 rounding:
+    the match's sums over the zero-padded canvas are those over the photo's columns."""
+    torch.manual_seed(0)
+    net = SkyAwareModel(ModelConfig(**SMALL))
+    assert net.fine_sky is not None and net.config.sky_colour_match
+    module, calls = _PaddedAppearance(net), []
+
+    def graphed(*inputs):
+        calls.append([tuple(x.shape) for x in inputs])
+        return module(*inputs)
+
+    call = _AppearanceCall(graphed, net, canvas=(70, 95))
+    g = torch.Generator().manual_seed(5)
+    for shape, columns in PHOTOS:
+        case = _appearance_case(shape, columns, g, device="cpu", dtype=torch.float32)
+        results = []
+        for routed in (False, True):
+            net.zero_grad(set_to_none=True)
+            with net.parts({"appearance": call} if routed else {}):
+                app = net(*case[:3], sky_rays=case[3], columns=columns)
+            if not routed:
+                weights = {k: torch.randn(getattr(app, k).shape, generator=g) for k in FIELDS}
+            _appearance_loss(app, weights).backward()
+            results.append(({k: getattr(app, k).detach() for k in FIELDS},
+                            {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}))
+        (eager, eager_grads), (padded, padded_grads) = results
+        for k in FIELDS:
+            torch.testing.assert_close(padded[k], eager[k], rtol=1e-5, atol=1e-6, msg=f"{shape} {columns} {k}")
+        assert padded_grads.keys() == eager_grads.keys() and len(eager_grads) > 20
+        for n, grad in eager_grads.items():
+            torch.testing.assert_close(padded_grads[n], grad, rtol=1e-4, atol=1e-6, msg=f"{shape} {columns} {n}")
+    # one call a photo, on inputs of the fixed sizes
+    assert calls == [[(2, 3, 64, 64), (2,), (70, 95, 3), (70, 95, 3), (70, 95)]] * len(PHOTOS)
+
+
+def test_padded_appearance_refuses_a_view_larger_than_its_canvas():
+    net = SkyAwareModel(ModelConfig(**SMALL))
+    call = _AppearanceCall(_PaddedAppearance(net), net, canvas=(40, 50))
+    case = _appearance_case((41, 50), slice(None), torch.Generator().manual_seed(0), device="cpu", dtype=torch.float32)
+    with net.parts({"appearance": call}), pytest.raises(ValueError, match="41 x 50 px does not fit .* 40 x 50"):
+        net(*case[:3], sky_rays=case[3])
 
 
 def test_padded_encoders_give_the_unpadded_values_and_gradients():
@@ -202,7 +264,7 @@ def test_parts_route_the_calls_inside_the_block_only():
     assert torch.equal(inside, marker)
     torch.testing.assert_close(outside, model.sky(l_s), rtol=0, atol=0)
     assert not torch.equal(outside, marker)
-    with pytest.raises(ValueError, match="only 'encoders', 'sky', 'fine_sky', 'appearance_mlp' can be replaced"):
+    with pytest.raises(ValueError, match="only 'encoders', 'sky', 'fine_sky', 'appearance_mlp', 'appearance' can be replaced"):
         with model.parts({"background": lambda *_: None}):
             pass
 
@@ -257,6 +319,53 @@ def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
         for (name, a), b in zip(graphed_model.named_parameters(), eager_model.parameters()):
             err = float((a - b).abs().max())
             assert err <= 1e-10, f"{name} after step {step}: max abs diff {err:.3g}"
+
+
+@needs_cuda
+def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
+    """The appearance graph (capture_parts with a canvas) against SkyAwareModel.forward on an
+    eager copy: a step of Adam for each photo of PHOTOS on a loss through every field of the
+    Appearance, in float64 but for the cubemap lookup (float32 in both: its backward's atomic
+    sums reorder), so the fields, the gradients and the parameters after each step agree to
+    1e-5 of their scale; a wrong padding, a dropped gradient or a stale input would be off by
+    far more."""
+    torch.manual_seed(0)
+    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
+    eager_model = copy.deepcopy(graphed_model)
+    parts = capture_parts(graphed_model, canvas=(70, 95))
+    assert sorted(parts) == ["appearance", "appearance_mlp"]
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
+    like = dict(device="cuda", dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+
+    def close(a, b, what):
+        err = float((a - b).abs().max())
+        assert err <= 1e-5 * (1 + float(b.abs().max())), f"{what}: max abs diff {err:.3g}"
+
+    for step, (shape, columns) in enumerate(PHOTOS):
+        case = _appearance_case(shape, columns, g, **like)
+        results = []
+        for model, replace in ((graphed_model, {"appearance": parts["appearance"]}), (eager_model, {})):
+            with model.parts(replace):
+                app = model(*case[:3], sky_rays=case[3], columns=columns)
+            if not replace:
+                fields = {k: getattr(app, k).detach().clone() for k in FIELDS}
+            else:
+                graphed_fields = {k: getattr(app, k).detach().clone() for k in FIELDS}
+                weights = {k: torch.randn(v.shape, generator=g).to(**like) for k, v in graphed_fields.items()}
+            _appearance_loss(app, weights).backward()
+            results.append({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None})
+        for k in FIELDS:
+            close(graphed_fields[k], fields[k], f"{k}, step {step}")
+        grads_g, grads_e = results
+        assert sorted(grads_g) == sorted(grads_e) and "fine_sky.features.0.weight" in grads_e
+        for name in grads_e:
+            close(grads_g[name], grads_e[name], f"{name}, step {step}")
+        for opt in opts:
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+        for (name, a), b in zip(graphed_model.named_parameters(), eager_model.parameters()):
+            close(a, b, f"{name} after step {step}")
 
 
 def _reachable(node) -> list:

@@ -72,13 +72,23 @@ __all__ = [
 ]
 
 #: the parts :meth:`SkyAwareModel.parts` can route elsewhere
-REPLACEABLE = ("encoders", "sky", "fine_sky", "appearance_mlp")
+REPLACEABLE = ("encoders", "sky", "fine_sky", "appearance_mlp", "appearance")
 
 #: weight of the building colour fit's pull towards gain 1 and offset 0 (about that of 4
 #: static pixels of mid grey), and the ranges of its gain and offset.
 FIT_RIDGE = 1.0
 FIT_GAIN_RANGE = (0.25, 4.0)
 FIT_OFFSET_RANGE = (-0.5, 0.5)
+
+
+def _check_photos(photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor) -> None:
+    """ValueError unless ``photo`` is [B, 3, H, W] and both masks [B, 1, H, W]."""
+    if photo.ndim != 4 or photo.shape[1] != 3:
+        raise ValueError(f"photo must be [B, 3, H, W], got {tuple(photo.shape)}")
+    mask_shape = (photo.shape[0], 1) + tuple(photo.shape[2:])
+    for name, m in (("sky_mask", sky_mask), ("static_mask", static_mask)):
+        if tuple(m.shape) != mask_shape:
+            raise ValueError(f"{name} must be {mask_shape}, got {tuple(m.shape)}")
 
 
 def _sky_sums(photo: torch.Tensor, predicted: torch.Tensor,
@@ -218,7 +228,9 @@ class SkyAwareModel(nn.Module):
         sky encoder (``"fine_sky"``) and the appearance MLP (``"appearance_mlp"``) go to
         ``replacements``' callables of the same arguments and results (the training step's CUDA
         graphs, :mod:`warpsky.train.graphs`) instead of the modules; the parts not named stay the
-        modules. Outside it, and after it, the modules."""
+        modules. ``"appearance"`` takes :meth:`forward`'s whole work for one photo under the sky
+        colour match from its own embeddings: (photo, sky_mask, static_mask, sky_rays, columns)
+        -> Appearance. Outside the block, and after it, the modules."""
         unknown = set(replacements) - set(REPLACEABLE)
         if unknown:
             raise ValueError(f"only {', '.join(map(repr, REPLACEABLE))} can be replaced, got {sorted(unknown)}")
@@ -243,12 +255,7 @@ class SkyAwareModel(nn.Module):
         """(l_s [B, E], l_b [B, E]) of photos [B, 3, H, W] (linear RGB in [0, 1]) with their sky
         and static ("building") pseudo masks [B, 1, H, W] (0/1 or soft weights); without the
         photo encoders (ModelConfig.appearance_model off) ([B, 0], None)."""
-        if photo.ndim != 4 or photo.shape[1] != 3:
-            raise ValueError(f"photo must be [B, 3, H, W], got {tuple(photo.shape)}")
-        mask_shape = (photo.shape[0], 1) + tuple(photo.shape[2:])
-        for name, m in (("sky_mask", sky_mask), ("static_mask", static_mask)):
-            if tuple(m.shape) != mask_shape:
-                raise ValueError(f"{name} must be {mask_shape}, got {tuple(m.shape)}")
+        _check_photos(photo, sky_mask, static_mask)
         if not self.photo_encoders:
             return photo.new_zeros(photo.shape[0], 0), None
         return self._part("encoders", self._encoders)(photo, sky_mask.to(photo.dtype), static_mask.to(photo.dtype))
@@ -305,6 +312,17 @@ class SkyAwareModel(nn.Module):
         sky_embedding_dim], l_b [B, E]): these embeddings instead of the encoders' (a test-time
         fit, :mod:`warpsky.appearance_fit`); the photos are then read by the sky colour match
         only."""
+        match = sky_rays is not None and self.sky is not None and self.config.sky_colour_match
+        if match:
+            b, h = photo.shape[0], photo.shape[2]
+            if (sky_rays.ndim != 4 or tuple(sky_rays.shape[:2]) != (b, h) or sky_rays.shape[-1] != 3
+                    or len(range(sky_rays.shape[2])[columns]) != photo.shape[3]):
+                raise ValueError(f"sky_rays must be [B, H, W, 3] of the photos' views, the photos [{b}, 3, {h}, "
+                                 f"{photo.shape[3]}] their columns {columns}; got {tuple(sky_rays.shape)}")
+        whole = self._replaced.get("appearance")
+        if whole is not None and match and codes is None and photo.shape[0] == 1:
+            _check_photos(photo, sky_mask, static_mask)
+            return whole(photo, sky_mask, static_mask, sky_rays, columns)
         if codes is None:
             l_s, l_b = self.encode(photo, sky_mask, static_mask)
         else:
@@ -312,13 +330,8 @@ class SkyAwareModel(nn.Module):
             self._check_embeddings(l_s, l_b)
             if l_s.shape[0] != photo.shape[0]:
                 raise ValueError(f"codes are of {l_s.shape[0]} images, the photos {photo.shape[0]}")
-        if sky_rays is None or self.sky is None or not self.config.sky_colour_match:
+        if not match:
             return self.appearance_from(l_s, l_b)
-        b, h = photo.shape[0], photo.shape[2]
-        if (sky_rays.ndim != 4 or tuple(sky_rays.shape[:2]) != (b, h) or sky_rays.shape[-1] != 3
-                or len(range(sky_rays.shape[2])[columns]) != photo.shape[3]):
-            raise ValueError(f"sky_rays must be [B, H, W, 3] of the photos' views, the photos [{b}, 3, {h}, "
-                             f"{photo.shape[3]}] their columns {columns}; got {tuple(sky_rays.shape)}")
         raw = self._part("sky", self.sky)(l_s)
         # [B, H, W, 3]; of one image through views (squeeze: no select's fill in the backward),
         # not a stack of one (a copy)

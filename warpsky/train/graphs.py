@@ -47,7 +47,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from warpsky.models import SkyAwareModel
+from warpsky.models import Appearance, SkyAwareModel, sky_match
+from warpsky.ops.cubemap import cubemap_lookup
 
 
 def _as_tuple(x) -> tuple:
@@ -230,14 +231,19 @@ class _EncodersCall:
         self._valid: dict[tuple[int, int], torch.Tensor] = {}
         self.sky: tuple[torch.Tensor, torch.Tensor] | None = None  # (l_s, C_sky) of the last call
 
-    def __call__(self, photo: torch.Tensor, sky_mask: torch.Tensor,
-                 static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def inputs(self, photo: torch.Tensor, sky_mask: torch.Tensor,
+               static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(x [2, 3, size, size], valid [2]): both encoders' inputs, prepared and padded."""
         x = self.networks.sky_encoder.prepare(photo, torch.cat([sky_mask, static_mask]))  # [2, 3, h, w]
         h, w = x.shape[-2:]
         valid = self._valid.get((h, w))
         if valid is None:
             valid = self._valid[h, w] = torch.tensor([h, w], device=photo.device)
-        out = self.graphed(F.pad(x, (0, self.size - w, 0, self.size - h)), valid)
+        return F.pad(x, (0, self.size - w, 0, self.size - h)), valid
+
+    def __call__(self, photo: torch.Tensor, sky_mask: torch.Tensor,
+                 static_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.graphed(*self.inputs(photo, sky_mask, static_mask))
         if len(out) == 3:
             self.sky = (out[0], out[2])
         return out[0], out[1]
@@ -258,14 +264,78 @@ class _SkyOfEncoders:
         return self.eager(l_s)
 
 
-def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callable]:
+class _PaddedAppearance(nn.Module):
+    """The method's appearance of one photo under the sky colour match, on inputs of fixed
+    sizes: (x [2, 3, S, S], valid [2]: the encoders' inputs as :class:`_PaddedEncoders` takes
+    them; rays [Hc, Wc, 3]: the view's sky rays in the canvas' top left corner, zero past
+    them; photo [Hc, Wc, 3] and sky_mask [Hc, Wc]: the photo's columns read and their sky
+    mask where they lie in the view, zero elsewhere) -> (l_s, l_b, the cubemap, gain applied,
+    [1, 6, 3, L, L], gain [1, 3] (no gradient), level error [1], the sky seen along the rays,
+    gain applied, [Hc, Wc, 3], l_sf), the values of :meth:`SkyAwareModel.forward
+    <warpsky.models.SkyAwareModel.forward>` to float rounding: the match's sums run over the
+    canvas, whose mask is zero past the photo's pixels, and a zero ray looks along +z (finite,
+    for pixels nobody reads)."""
+
+    def __init__(self, networks: SkyAwareModel):
+        super().__init__()
+        self.encoders = _PaddedEncoders(networks.sky_encoder, networks.building_encoder, networks.sky)
+        self.fine_sky = networks.fine_sky
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor, rays: torch.Tensor, photo: torch.Tensor,
+                sky_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        l_s, l_b, raw = self.encoders(x, valid)
+        up = torch.zeros(3, dtype=rays.dtype, device=rays.device)
+        up[2] = 1.0
+        rays = torch.where((rays == 0).all(dim=-1, keepdim=True), up, rays)
+        seen = cubemap_lookup(rays.reshape(-1, 3), raw[0].float(), validate=False).reshape(rays.shape)
+        gain, level = sky_match(photo[None], seen[None], sky_mask[None])
+        cubemap = raw * gain[:, None, :, None, None].to(raw.dtype)
+        l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
+        return l_s, l_b, cubemap, gain, level, seen * gain[0], l_sf
+
+
+class _AppearanceCall:
+    """(photo [1, 3, H, w], sky_mask, static_mask [1, 1, H, w], sky_rays [1, H, W, 3], columns)
+    -> :class:`~warpsky.models.Appearance` (``sky_seen`` [1, H, W, 3] kept) through the graph
+    ``graphed`` of :class:`_PaddedAppearance`, for views of at most ``canvas`` (Hc, Wc) px: the
+    encoders' inputs prepared as :class:`_EncodersCall` does, the rays, the photo's columns and
+    their sky mask zero-padded into the canvas. One replay each way where eager PyTorch ran the
+    encoders, the neural sky, the lookup, the match and the fine sky encoder, about 60 ops
+    forward and backward and two replays."""
+
+    def __init__(self, graphed: Callable, networks: SkyAwareModel, canvas: tuple[int, int]):
+        self.encoders = _EncodersCall(graphed, networks)
+        self.canvas = canvas
+
+    def __call__(self, photo: torch.Tensor, sky_mask: torch.Tensor, static_mask: torch.Tensor,
+                 sky_rays: torch.Tensor, columns: slice):
+        hc, wc = self.canvas
+        h, w = sky_rays.shape[1:3]
+        if h > hc or w > wc:
+            raise ValueError(f"a view of {h} x {w} px does not fit the appearance graph's canvas of {hc} x {wc}")
+        start = range(w)[columns].start if photo.shape[3] else 0
+        right = wc - start - photo.shape[3]
+        x, valid = self.encoders.inputs(photo, sky_mask, static_mask)
+        l_s, l_b, cubemap, gain, level, seen, l_sf = self.encoders.graphed(
+            x, valid, F.pad(sky_rays[0], (0, 0, 0, wc - w, 0, hc - h)),
+            F.pad(photo[0].permute(1, 2, 0), (0, 0, start, right, 0, hc - h)),
+            F.pad(sky_mask[0, 0], (start, right, 0, hc - h)))
+        return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=cubemap, sky_gain=gain, sky_level=level,
+                          sky_seen=seen[:h, :w][None])
+
+
+def capture_parts(networks: SkyAwareModel, warmup: int = 3,
+                  canvas: tuple[int, int] | None = None) -> dict[str, Callable]:
     """Graphed callables of ``networks``' parts, on its CUDA device, for
     :meth:`SkyAwareModel.parts`: ``"encoders"`` ((photo [1, 3, H, W], sky_mask, static_mask
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
     sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
     :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and
     ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures, and captures
-    again as the Gaussians grow) where it has the MLP; {} with none of them. Each takes one image's
+    again as the Gaussians grow) where it has the MLP; {} with none of them. Given the
+    ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
+    sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
+    the first three: all of them, the lookup and the match in one graph. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -273,9 +343,16 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
         where = weight.device if weight is not None else "no device (no parameters)"
         raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {where}")
     like = dict(device=weight.device, dtype=weight.dtype)
+    mlp = {"appearance_mlp": MLPGraphs(networks.appearance_mlp)} if networks.appearance_mlp is not None else {}
+    size = networks.sky_encoder.input_size if networks.photo_encoders else None
+    if canvas is not None and networks.photo_encoders and networks.sky is not None and networks.config.sky_colour_match:
+        hc, wc = canvas
+        sample = (torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device),
+                  torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, **like))
+        graphed = GraphedModule(_PaddedAppearance(networks), sample, warmup)
+        return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
     names, parts, samples = [], [], []
     if networks.photo_encoders:  # with the neural sky, in the same graph
-        size = networks.sky_encoder.input_size
         names.append("encoders")
         parts.append(_PaddedEncoders(networks.sky_encoder, networks.building_encoder, networks.sky))
         samples.append((torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device)))
@@ -291,7 +368,6 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3) -> dict[str, Callabl
         parts.append(networks.fine_sky)
         samples.append((torch.zeros(1, networks.sky_embedding_dim, **like, requires_grad=grad),
                         torch.full((1, 6, 3, L, L), 0.5, **like, requires_grad=True)))
-    mlp = {"appearance_mlp": MLPGraphs(networks.appearance_mlp)} if networks.appearance_mlp is not None else {}
     graphed = {name: GraphedModule(part, sample, warmup) for name, part, sample in zip(names, parts, samples)}
     if "encoders" in graphed:
         graphed["encoders"] = _EncodersCall(graphed["encoders"], networks)

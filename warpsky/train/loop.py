@@ -159,7 +159,8 @@ class Trainer:
         if len(self.slots) != 1:
             return {}
         try:
-            return capture_parts(networks)
+            views = [self.scene.views[i] for i in self.train_ids]
+            return capture_parts(networks, canvas=(max(v.height for v in views), max(v.width for v in views)))
         except RuntimeError as e:  # a torch or driver that cannot capture: the step runs them eager
             warnings.warn(f"CUDA graph capture of the networks failed ({e}); their modules run eager "
                           "(--no-cuda-graphs skips the attempt)", RuntimeWarning, stacklevel=2)
