@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from warpsky.config import ModelConfig, preset
+from warpsky.losses import total_variation
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
@@ -58,20 +59,24 @@ def _appearance_case(shape, columns, generator, **like):
     return photo, sky, static, rays
 
 
-def _appearance_loss(app, weights: dict[str, torch.Tensor]) -> torch.Tensor:
-    return sum((getattr(app, k) * w).sum() for k, w in weights.items() if getattr(app, k).requires_grad)
+def _appearance_loss(app, weights: dict[str, torch.Tensor], net) -> torch.Tensor:
+    """A loss through every field of ``app`` that has a gradient, and its TV term (the graph's
+    ``sky_tv``, else that of ``net``'s implicit cubemap, as the loss computes it)."""
+    tv = app.sky_tv if app.sky_tv is not None else total_variation(net.sky.implicit)
+    return sum((getattr(app, k) * w).sum() for k, w in weights.items() if getattr(app, k).requires_grad) + 3.0 * tv
 
 
 def test_padded_appearance_gives_the_eager_values_and_gradients():
     """_AppearanceCall over _PaddedAppearance run eager (the graph's module; on the CPU): for each
     photo of PHOTOS in a canvas larger than all, every field of the Appearance (embeddings, the
     gained cubemap, gain, level error, the sky seen along the rays) and every parameter's
-    gradient of a loss through them agree with SkyAwareModel.forward's own to float32 rounding:
-    the match's sums over the zero-padded canvas are those over the photo's columns."""
+    gradient of a loss through them and the TV term (the graph's, against the loss's own)
+    agree with SkyAwareModel.forward's own to float32 rounding: the match's sums over the
+    zero-padded canvas are those over the photo's columns."""
     torch.manual_seed(0)
     net = SkyAwareModel(ModelConfig(**SMALL))
     assert net.fine_sky is not None and net.config.sky_colour_match
-    module, calls = _PaddedAppearance(net), []
+    module, calls = _PaddedAppearance(net, tv=True), []
 
     def graphed(*inputs):
         calls.append([tuple(x.shape) for x in inputs])
@@ -88,7 +93,8 @@ def test_padded_appearance_gives_the_eager_values_and_gradients():
                 app = net(*case[:3], sky_rays=case[3], columns=columns)
             if not routed:
                 weights = {k: torch.randn(getattr(app, k).shape, generator=g) for k in FIELDS}
-            _appearance_loss(app, weights).backward()
+            _appearance_loss(app, weights, net).backward()
+            assert (app.sky_tv is not None) == routed
             results.append(({k: getattr(app, k).detach() for k in FIELDS},
                             {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}))
         (eager, eager_grads), (padded, padded_grads) = results
@@ -332,7 +338,7 @@ def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
     torch.manual_seed(0)
     graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager_model = copy.deepcopy(graphed_model)
-    parts = capture_parts(graphed_model, canvas=(70, 95))
+    parts = capture_parts(graphed_model, canvas=(70, 95), tv=True)
     assert sorted(parts) == ["appearance", "appearance_mlp"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
     like = dict(device="cuda", dtype=torch.float64)
@@ -353,7 +359,8 @@ def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
             else:
                 graphed_fields = {k: getattr(app, k).detach().clone() for k in FIELDS}
                 weights = {k: torch.randn(v.shape, generator=g).to(**like) for k, v in graphed_fields.items()}
-            _appearance_loss(app, weights).backward()
+            _appearance_loss(app, weights, model).backward()
+            assert (app.sky_tv is not None) == bool(replace)
             results.append({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None})
         for k in FIELDS:
             close(graphed_fields[k], fields[k], f"{k}, step {step}")

@@ -116,6 +116,7 @@ def sky_aware_loss(
     *,
     sky_module: bool = True,
     sky_level: torch.Tensor | None = None,
+    tv: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """All terms and ``"total"`` = lambda1 L1 + lambda2 (1 - SSIM) + lambda3 L_o (+ lambda_opaque
     times its static half, ``LossConfig.opaque_static``) + lambda4 TV + lambda5 L_md for one
@@ -125,7 +126,8 @@ def sky_aware_loss(
     the accumulated Gaussian opacity [H, W, 1]; ``implicit_cubemap`` is T_sky [6, C, L, L], None
     without one (then no TV). ``sky_module=False`` (Gaussians model the sky) drops L_o.
     ``sky_level`` [B]: the appearance's sky level error (``Appearance.sky_level``; None without
-    the sky colour match), its mean weighted by ``lambda_sky_level`` (term ``level``).
+    the sky colour match), its mean weighted by ``lambda_sky_level`` (term ``level``). ``tv``
+    []: the TV of ``implicit_cubemap`` computed already (``Appearance.sky_tv``), used as it is.
     Switched-off terms are absent from the dict. The inputs that only switched-off terms read may
     be None (the plain baseline has no masks and no embeddings).
     """
@@ -141,7 +143,7 @@ def sky_aware_loss(
             terms["opaque"] = pixels.static_opacity
             weights["opaque"] = cfg.lambda_opaque
     if cfg.tv and implicit_cubemap is not None:
-        terms["tv"] = total_variation(implicit_cubemap)
+        terms["tv"] = tv if tv is not None else total_variation(implicit_cubemap)
         weights["tv"] = cfg.lambda_tv
     if sky_level is not None and cfg.lambda_sky_level > 0:
         # one photo (training's case): its value itself, no reduction forward and backward

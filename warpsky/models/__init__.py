@@ -186,6 +186,9 @@ class Appearance:
     sky_seen: torch.Tensor | None = None
     """[B, H, W, 3] the sky (``sky_cubemap``, the gain applied) along the pixel rays of the
     views the sky colour match read (:meth:`SkyAwareModel.forward`; None: none kept)."""
+    sky_tv: torch.Tensor | None = None
+    """[] the TV loss of the neural sky's implicit cubemap, where the training step's graph of
+    the appearance computed it with the rest (None: the loss computes it)."""
 
 
 class SkyAwareModel(nn.Module):

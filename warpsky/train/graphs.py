@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from warpsky.losses import total_variation
 from warpsky.models import Appearance, SkyAwareModel, sky_match
 from warpsky.ops.cubemap import cubemap_lookup
 
@@ -274,12 +275,15 @@ class _PaddedAppearance(nn.Module):
     gain applied, [Hc, Wc, 3], l_sf), the values of :meth:`SkyAwareModel.forward
     <warpsky.models.SkyAwareModel.forward>` to float rounding: the match's sums run over the
     canvas, whose mask is zero past the photo's pixels, and a zero ray looks along +z (finite,
-    for pixels nobody reads)."""
+    for pixels nobody reads). With ``tv``, the TV loss of the neural sky's implicit cubemap
+    (:func:`warpsky.losses.total_variation`, []) after them: a term of the step's loss that
+    depends on the parameters only."""
 
-    def __init__(self, networks: SkyAwareModel):
+    def __init__(self, networks: SkyAwareModel, tv: bool = False):
         super().__init__()
         self.encoders = _PaddedEncoders(networks.sky_encoder, networks.building_encoder, networks.sky)
         self.fine_sky = networks.fine_sky
+        self.tv = tv
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor, rays: torch.Tensor, photo: torch.Tensor,
                 sky_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -291,7 +295,8 @@ class _PaddedAppearance(nn.Module):
         gain, level = sky_match(photo[None], seen[None], sky_mask[None])
         cubemap = raw * gain[:, None, :, None, None].to(raw.dtype)
         l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
-        return l_s, l_b, cubemap, gain, level, seen * gain[0], l_sf
+        out = (l_s, l_b, cubemap, gain, level, seen * gain[0], l_sf)
+        return (*out, total_variation(self.encoders.sky.implicit)) if self.tv else out
 
 
 class _AppearanceCall:
@@ -316,16 +321,16 @@ class _AppearanceCall:
         start = range(w)[columns].start if photo.shape[3] else 0
         right = wc - start - photo.shape[3]
         x, valid = self.encoders.inputs(photo, sky_mask, static_mask)
-        l_s, l_b, cubemap, gain, level, seen, l_sf = self.encoders.graphed(
+        l_s, l_b, cubemap, gain, level, seen, l_sf, *tv = self.encoders.graphed(
             x, valid, F.pad(sky_rays[0], (0, 0, 0, wc - w, 0, hc - h)),
             F.pad(photo[0].permute(1, 2, 0), (0, 0, start, right, 0, hc - h)),
             F.pad(sky_mask[0, 0], (start, right, 0, hc - h)))
         return Appearance(l_s=l_s, l_b=l_b, l_sf=l_sf, sky_cubemap=cubemap, sky_gain=gain, sky_level=level,
-                          sky_seen=seen[:h, :w][None])
+                          sky_seen=seen[:h, :w][None], sky_tv=tv[0] if tv else None)
 
 
-def capture_parts(networks: SkyAwareModel, warmup: int = 3,
-                  canvas: tuple[int, int] | None = None) -> dict[str, Callable]:
+def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, int] | None = None,
+                  tv: bool = False) -> dict[str, Callable]:
     """Graphed callables of ``networks``' parts, on its CUDA device, for
     :meth:`SkyAwareModel.parts`: ``"encoders"`` ((photo [1, 3, H, W], sky_mask, static_mask
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
@@ -335,7 +340,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3,
     again as the Gaussians grow) where it has the MLP; {} with none of them. Given the
     ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
     sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
-    the first three: all of them, the lookup and the match in one graph. Each takes one image's
+    the first three: all of them, the lookup and the match in one graph, and with ``tv`` (the
+    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -349,7 +355,7 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3,
         hc, wc = canvas
         sample = (torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device),
                   torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, **like))
-        graphed = GraphedModule(_PaddedAppearance(networks), sample, warmup)
+        graphed = GraphedModule(_PaddedAppearance(networks, tv and networks.sky.implicit is not None), sample, warmup)
         return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
     names, parts, samples = [], [], []
     if networks.photo_encoders:  # with the neural sky, in the same graph

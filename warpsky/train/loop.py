@@ -160,7 +160,8 @@ class Trainer:
             return {}
         try:
             views = [self.scene.views[i] for i in self.train_ids]
-            return capture_parts(networks, canvas=(max(v.height for v in views), max(v.width for v in views)))
+            return capture_parts(networks, canvas=(max(v.height for v in views), max(v.width for v in views)),
+                                 tv=self.cfg.loss.tv)
         except RuntimeError as e:  # a torch or driver that cannot capture: the step runs them eager
             warnings.warn(f"CUDA graph capture of the networks failed ({e}); their modules run eager "
                           "(--no-cuda-graphs skips the attempt)", RuntimeWarning, stacklevel=2)
@@ -299,7 +300,7 @@ class Trainer:
                 out["image"], v["image"], out["alpha"], v.get("transient"), v.get("sky"),
                 app.l_s if app is not None else None, app.l_b if app is not None else None,
                 model.networks.sky.implicit if model.has_sky else None, self.cfg.loss, sky_module=model.has_sky,
-                sky_level=app.sky_level if app is not None else None,
+                sky_level=app.sky_level if app is not None else None, tv=app.sky_tv if app is not None else None,
             )
             info = out["meta"]
             info.update(width=v["width"], height=v["height"], n_cameras=t.batch_size)
