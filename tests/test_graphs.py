@@ -7,14 +7,15 @@ import copy
 
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from warpsky.config import ModelConfig, preset
 from warpsky.losses import total_variation
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
-from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _EncodersCall, _PaddedAppearance,
-                                  _PaddedEncoders, _SkyOfEncoders, capture_parts)
+from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _EncodersCall, _MLPInputs,
+                                  _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -66,15 +67,17 @@ def _appearance_loss(app, weights: dict[str, torch.Tensor], net) -> torch.Tensor
     return sum((getattr(app, k) * w).sum() for k, w in weights.items() if getattr(app, k).requires_grad) + 3.0 * tv
 
 
-def test_padded_appearance_gives_the_eager_values_and_gradients():
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_padded_appearance_gives_the_eager_values_and_gradients(dtype):
     """_AppearanceCall over _PaddedAppearance run eager (the graph's module; on the CPU): for each
     photo of PHOTOS in a canvas larger than all, every field of the Appearance (embeddings, the
     gained cubemap, gain, level error, the sky seen along the rays) and every parameter's
     gradient of a loss through them and the TV term (the graph's, against the loss's own)
     agree with SkyAwareModel.forward's own to float32 rounding: the match's sums over the
-    zero-padded canvas are those over the photo's columns."""
+    zero-padded canvas are those over the photo's columns. In float64 too (the CUDA graph
+    test's dtype), where both look the sky up in float32."""
     torch.manual_seed(0)
-    net = SkyAwareModel(ModelConfig(**SMALL))
+    net = SkyAwareModel(ModelConfig(**SMALL)).to(dtype)
     assert net.fine_sky is not None and net.config.sky_colour_match
     module, calls = _PaddedAppearance(net, tv=True), []
 
@@ -85,14 +88,14 @@ def test_padded_appearance_gives_the_eager_values_and_gradients():
     call = _AppearanceCall(graphed, net, canvas=(70, 95))
     g = torch.Generator().manual_seed(5)
     for shape, columns in PHOTOS:
-        case = _appearance_case(shape, columns, g, device="cpu", dtype=torch.float32)
+        case = _appearance_case(shape, columns, g, device="cpu", dtype=dtype)
         results = []
         for routed in (False, True):
             net.zero_grad(set_to_none=True)
             with net.parts({"appearance": call} if routed else {}):
                 app = net(*case[:3], sky_rays=case[3], columns=columns)
             if not routed:
-                weights = {k: torch.randn(getattr(app, k).shape, generator=g) for k in FIELDS}
+                weights = {k: torch.randn(getattr(app, k).shape, generator=g).to(getattr(app, k).dtype) for k in FIELDS}
             _appearance_loss(app, weights, net).backward()
             assert (app.sky_tv is not None) == routed
             results.append(({k: getattr(app, k).detach() for k in FIELDS},
@@ -113,6 +116,92 @@ def test_padded_appearance_refuses_a_view_larger_than_its_canvas():
     case = _appearance_case((41, 50), slice(None), torch.Generator().manual_seed(0), device="cpu", dtype=torch.float32)
     with net.parts({"appearance": call}), pytest.raises(ValueError, match="41 x 50 px does not fit .* 40 x 50"):
         net(*case[:3], sky_rays=case[3])
+
+
+class _CaptureHazards(TorchDispatchMode):
+    """Records the ops that a CUDA graph capture refuses, or would bake in as constants, where
+    the CPU runs them without complaint: tensors made from host data (``aten.lift_fresh``:
+    ``torch.tensor``, a scalar's setitem; on CUDA a copy from pageable memory) and reads of a
+    tensor's value on the host (``aten._local_scalar_dense``: ``.item()``, ``float(t)``, ``if t``;
+    ``aten.nonzero`` and boolean-mask indexing, whose sizes need the values)."""
+
+    HAZARDS = (torch.ops.aten.lift_fresh.default, torch.ops.aten._local_scalar_dense.default,
+               torch.ops.aten.nonzero.default)
+
+    def __init__(self):
+        super().__init__()
+        self.found: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        masks = [a for a in args[1] if isinstance(a, torch.Tensor) and a.dtype == torch.bool] \
+            if func is torch.ops.aten.index.Tensor else []
+        if func in self.HAZARDS or masks:
+            self.found.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+def _capture_hazards(module: torch.nn.Module, sample: tuple[torch.Tensor, ...]) -> list[str]:
+    """The hazards (:class:`_CaptureHazards`) of ``module``'s forward on ``sample`` and the
+    backward of the sum of its floating outputs, as GraphedModule captures them (one call
+    before, as its warm-up iterations, to fill the caches that a first call builds)."""
+    def step():
+        outs = [o for o in _as_list(module(*sample)) if o.requires_grad]
+        wrt = [p for p in module.parameters()] + [x for x in sample if x.requires_grad]
+        torch.autograd.grad(sum(o.sum() for o in outs), wrt, allow_unused=True)
+    step()
+    with _CaptureHazards() as mode:
+        step()
+    return mode.found
+
+
+def _as_list(x) -> list:
+    return list(x) if isinstance(x, (tuple, list)) else [x]
+
+
+def test_capture_hazards_are_found_on_the_cpu():
+    """The check itself: a scalar's setitem (the appearance graph's first capture failed on an
+    H200 on it, 2026-12-25) and an ``.item()`` are found; the same values from device ops are not."""
+    class Setitem(torch.nn.Module):
+        def forward(self, x):
+            up = torch.zeros(3, dtype=x.dtype)
+            up[2] = 1.0
+            return x * up + x.sum().item()
+
+    class DeviceOps(torch.nn.Module):
+        def forward(self, x):
+            return x * torch.nn.functional.pad(torch.ones(1, dtype=x.dtype), (2, 0)) + x.sum()
+
+    x = torch.rand(4, 3, requires_grad=True)
+    assert _capture_hazards(Setitem(), (x,)) == ["aten.lift_fresh.default", "aten._local_scalar_dense.default"]
+    assert _capture_hazards(DeviceOps(), (x,)) == []
+
+
+def test_graphed_modules_have_no_capture_hazards():
+    """Every module that capture_parts graphs, forward and backward on the samples it captures
+    with (random values in place of zeros), is free of capture hazards: the CPU's check of what
+    only a CUDA capture would otherwise refuse."""
+    torch.manual_seed(0)
+    net = SkyAwareModel(ModelConfig(**SMALL))
+    S, (hc, wc) = net.sky_encoder.input_size, (30, 40)
+    valid = torch.tensor([S, S - 7])
+    appearance = (torch.rand(2, 3, S, S), valid, torch.randn(hc, wc, 3), torch.rand(hc, wc, 3),
+                  (torch.rand(hc, wc) > 0.5).float())
+    appearance[2][:3] = 0.0  # zero rays past the view
+    L = net.sky.size
+    n = 300
+    cases = {
+        "appearance": (_PaddedAppearance(net, tv=True), appearance),
+        "encoders": (_PaddedEncoders(net.sky_encoder, net.building_encoder, net.sky), appearance[:2]),
+        "sky": (net.sky, (torch.rand(1, net.sky_embedding_dim, requires_grad=True),)),
+        "fine_sky": (net.fine_sky, (torch.rand(1, net.sky_embedding_dim, requires_grad=True),
+                                    torch.rand(1, 6, 3, L, L, requires_grad=True))),
+        "appearance_mlp": (_MLPInputs(net.appearance_mlp),
+                           (torch.rand(n, 3, requires_grad=True), torch.rand(n, net.appearance_mlp.feature_dim),
+                            torch.rand(net.appearance_mlp.image_in.in_features, requires_grad=True))),
+    }
+    assert net.appearance_mlp.feature_dim > 0
+    for name, (module, sample) in cases.items():
+        assert _capture_hazards(module, sample) == [], name
 
 
 def test_padded_encoders_give_the_unpadded_values_and_gradients():
@@ -385,6 +474,26 @@ def _reachable(node) -> list:
         seen.append(n)
         todo.extend(f for f, _ in n.next_functions)
     return seen
+
+
+@needs_cuda
+def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(monkeypatch):
+    """Where the appearance graph cannot be captured (here its module raises as a refused
+    capture does), capture_parts warns and gives the graph of each part instead, which run:
+    the encoders' l_s is the eager encoder's."""
+    torch.manual_seed(0)
+    net = SkyAwareModel(ModelConfig(**SMALL)).cuda()
+
+    def refuse(self, *inputs):
+        raise RuntimeError("operation not permitted when stream is capturing")
+
+    monkeypatch.setattr(_PaddedAppearance, "forward", refuse)
+    with pytest.warns(RuntimeWarning, match="appearance failed .*not permitted.*a graph each"):
+        parts = capture_parts(net, canvas=(70, 95), tv=True)
+    assert sorted(parts) == ["appearance_mlp", "encoders", "fine_sky", "sky"]
+    photo = _photo((40, 57), slice(None), torch.Generator().manual_seed(0), device="cuda", dtype=torch.float32)
+    l_s, _ = parts["encoders"](*photo)
+    torch.testing.assert_close(l_s, net.sky_encoder(photo[0], photo[1]), rtol=1e-5, atol=1e-6)
 
 
 @needs_cuda

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from typing import Callable
 
 import torch
@@ -100,14 +101,16 @@ class GraphedModule:
                 torch.autograd.grad(outs, wrt, [torch.ones_like(o) for o in outs], allow_unused=True)
         torch.cuda.current_stream().wait_stream(side)
         self.forward_graph, self.backward_graph = torch.cuda.CUDAGraph(), torch.cuda.CUDAGraph()
-        with torch.cuda.graph(self.forward_graph):
+        # captured on the warm-ups' stream, which Warp's kernels (the lookup, the match, the TV)
+        # already know: no Warp stream is registered inside the capture
+        with torch.cuda.graph(self.forward_graph, stream=side):
             result = module(*self.inputs)
         self.single = not isinstance(result, tuple)
         outs = _as_tuple(result)
         self.grad_outputs_of = tuple(i for i, o in enumerate(outs) if o.requires_grad)
         self.row_outputs = frozenset(i for i, o in enumerate(outs) if rows and o.ndim and o.shape[0] == self.capacity)
         self.grad_outputs = tuple(torch.zeros_like(outs[i]) for i in self.grad_outputs_of)
-        with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool()):
+        with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool(), stream=side):
             grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
                                         allow_unused=True)
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
@@ -288,10 +291,10 @@ class _PaddedAppearance(nn.Module):
     def forward(self, x: torch.Tensor, valid: torch.Tensor, rays: torch.Tensor, photo: torch.Tensor,
                 sky_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
         l_s, l_b, raw = self.encoders(x, valid)
-        up = torch.zeros(3, dtype=rays.dtype, device=rays.device)
-        up[2] = 1.0
-        rays = torch.where((rays == 0).all(dim=-1, keepdim=True), up, rays)
-        seen = cubemap_lookup(rays.reshape(-1, 3), raw[0].float(), validate=False).reshape(rays.shape)
+        # +z for a zero ray, in device ops only (a tensor filled from the host, even a scalar's
+        # setitem, is a copy from pageable memory, which a capture refuses)
+        rays = rays + F.pad((rays == 0).all(dim=-1, keepdim=True).to(rays.dtype), (2, 0))
+        seen = cubemap_lookup(rays.reshape(-1, 3).float(), raw[0].float(), validate=False).reshape(rays.shape)
         gain, level = sky_match(photo[None], seen[None], sky_mask[None])
         cubemap = raw * gain[:, None, :, None, None].to(raw.dtype)
         l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
@@ -341,7 +344,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
     sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
     the first three: all of them, the lookup and the match in one graph, and with ``tv`` (the
-    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``. Each takes one image's
+    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``; where that
+    capture fails (RuntimeError), a warning and the first three. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -355,8 +359,13 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
         hc, wc = canvas
         sample = (torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device),
                   torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, **like))
-        graphed = GraphedModule(_PaddedAppearance(networks, tv and networks.sky.implicit is not None), sample, warmup)
-        return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
+        try:
+            graphed = GraphedModule(_PaddedAppearance(networks, tv and networks.sky.implicit is not None), sample,
+                                    warmup)
+            return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
+        except RuntimeError as e:  # the parts' own graphs still spare most of the host time
+            warnings.warn(f"CUDA graph capture of the appearance failed ({e}); the encoders, the sky and the fine "
+                          "sky encoder get a graph each", RuntimeWarning, stacklevel=2)
     names, parts, samples = [], [], []
     if networks.photo_encoders:  # with the neural sky, in the same graph
         names.append("encoders")
