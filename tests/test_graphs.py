@@ -497,6 +497,29 @@ def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(monkeypatch)
 
 
 @needs_cuda
+def test_graph_check_finds_a_replay_that_differs_from_its_module():
+    """GraphedModule.check: a replay that agrees passes and leaves no gradient set; once the
+    module computes something else than what was captured (a host constant the graph baked in),
+    the check names the output that differs."""
+    class Scaled(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin, self.k = torch.nn.Linear(3, 2), 2.0
+
+        def forward(self, x):
+            return self.lin(x) * self.k
+
+    module = Scaled().cuda()
+    graphed = GraphedModule(module, (torch.zeros(4, 3, device="cuda"),))
+    x = torch.rand(4, 3, device="cuda")
+    graphed.check(module, (x,))
+    assert all(p.grad is None for p in module.parameters())
+    module.k = 3.0
+    with pytest.raises(RuntimeError, match="Scaled differs from the module in output 0"):
+        graphed.check(module, (x,))
+
+
+@needs_cuda
 def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
     """The graphed neural sky (GraphedModule): no parameter of it is an input of the replay's
     autograd graph (no AccumulateGrad node of one is reachable from the output), yet after the

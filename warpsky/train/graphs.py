@@ -145,6 +145,43 @@ class GraphedModule:
         outs = _Replay.apply(self, self.anchor, *inputs)
         return outs[0] if self.single else outs
 
+    def check(self, module: nn.Module, inputs: tuple[torch.Tensor, ...], tol: float = 1e-3) -> None:
+        """RuntimeError unless a replay on ``inputs`` (of the sample's shapes; values unlike the
+        sample's, so that a kernel the capture missed, whose output the replay leaves as it was,
+        shows) gives ``module``'s eager outputs, and its backward of a loss of random weights on
+        them the eager gradients of the parameters, each to ``tol`` of its largest magnitude.
+        The parameters' gradients are None again after it, as they must be before (one replay
+        between two optimiser steps)."""
+        if any(p.grad is not None for p in self.params):
+            raise ValueError("check the graph before any gradient is set: the parameters hold some")
+        eager = _as_tuple(module(*inputs))
+        g = torch.Generator(inputs[0].device).manual_seed(0)
+        weights = [torch.randn(o.shape, generator=g, device=o.device, dtype=o.dtype) for o in eager]
+
+        def loss(outs):
+            return sum((o * w).sum() for o, w in zip(outs, weights) if o.requires_grad)
+
+        expected = torch.autograd.grad(loss(eager), self.params, allow_unused=True)
+        replayed = _as_tuple(self(*inputs))
+        loss(replayed).backward()
+        got = [p.grad for p in self.params]
+        for p in self.params:
+            p.grad = None
+        named = {id(p): n for n, p in module.named_parameters()}
+        pairs = [(f"output {i}", r, e) for i, (r, e) in enumerate(zip(replayed, eager))]
+        pairs += [(named.get(id(p), "a parameter"), a, b) for p, a, b in zip(self.params, got, expected)]
+        for what, a, b in pairs:
+            if (a is None) != (b is None):
+                raise RuntimeError(f"the graph's replay of {type(module).__name__} gives {what} "
+                                   f"{'no' if a is None else 'a'} gradient where the module gives "
+                                   f"{'one' if a is None else 'none'}")
+            if a is None:
+                continue
+            err, scale = float((a.detach() - b.detach()).abs().max()), max(float(b.detach().abs().max()), 1e-8)
+            if not err <= tol * scale:
+                raise RuntimeError(f"the graph's replay of {type(module).__name__} differs from the module in "
+                                   f"{what}: max abs difference {err:.3g} (scale {scale:.3g})")
+
     def deliver(self) -> None:
         """Put the backward graph's parameter gradients into the parameters' ``.grad``."""
         for p, g in zip(self.params, self.param_grads):
@@ -344,8 +381,9 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
     sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
     the first three: all of them, the lookup and the match in one graph, and with ``tv`` (the
-    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``; where that
-    capture fails (RuntimeError), a warning and the first three. Each takes one image's
+    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``, its replay
+    checked against the module once (:meth:`GraphedModule.check`); where that capture or
+    check fails (RuntimeError), a warning and the first three. Each takes one image's
     inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
     torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
@@ -360,8 +398,10 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
         sample = (torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device),
                   torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, **like))
         try:
-            graphed = GraphedModule(_PaddedAppearance(networks, tv and networks.sky.implicit is not None), sample,
-                                    warmup)
+            module = _PaddedAppearance(networks, tv and networks.sky.implicit is not None)
+            graphed = GraphedModule(module, sample, warmup)
+            # the one graph with Warp kernels in it: checked against its module once
+            graphed.check(module, _appearance_check_inputs(size, canvas, weight))
             return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
         except RuntimeError as e:  # the parts' own graphs still spare most of the host time
             warnings.warn(f"CUDA graph capture of the appearance failed ({e}); the encoders, the sky and the fine "
@@ -389,6 +429,20 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
         if networks.sky is not None:
             graphed["sky"] = _SkyOfEncoders(graphed["encoders"], networks.sky)
     return {**graphed, **mlp}
+
+
+def _appearance_check_inputs(size: int, canvas: tuple[int, int], like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Inputs of :class:`_PaddedAppearance` for :meth:`GraphedModule.check`: random photos for
+    the encoders of a valid size short of ``size`` on one side, random rays in the ``canvas``
+    with the last rows zero (the canvas past a view), a random photo and a sky mask of about
+    half its pixels, on ``like``'s device and dtype."""
+    hc, wc = canvas
+    g = torch.Generator(like.device).manual_seed(1)
+    opts = dict(generator=g, device=like.device, dtype=like.dtype)
+    rays = torch.randn(hc, wc, 3, **opts)
+    rays[-max(hc // 4, 1):] = 0.0
+    return (torch.rand(2, 3, size, size, **opts), torch.tensor([size, max(size - 5, 1)], device=like.device),
+            rays, torch.rand(hc, wc, 3, **opts), (torch.rand(hc, wc, **opts) > 0.5).to(like.dtype))
 
 
 class _MLPInputs(nn.Module):
