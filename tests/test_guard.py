@@ -65,24 +65,29 @@ def test_state_round_trip():
     assert h.state_dict() == g.state_dict()
 
 
-def test_probe_flags_exactly_the_non_finite_gradients():
+def test_probe_flags_exactly_the_non_finite_gradients(device):
     """probe's flag is set exactly when an element of a gradient present is NaN or infinite: a
     gradient of huge finite values (whose float32 square sum would overflow) passes, NaN and inf
     do not, gradients that are None are left out, and the gradients keep their values; judge
-    names the first parameter at fault."""
-    params = {name: torch.nn.Parameter(torch.zeros(4)) for name in ("big", "nan", "inf", "none")}
-    params["big"].grad = torch.full((4,), 3e38)
-    params["nan"].grad = torch.tensor([0.0, float("nan"), 0.0, 0.0])
-    params["inf"].grad = torch.tensor([0.0, 0.0, -float("inf"), 0.0])
+    names the first parameter at fault. On every device (CUDA's fused check is its own kernel),
+    the non-contiguous gradient among them."""
+    params = {name: torch.nn.Parameter(torch.zeros(4, device=device)) for name in ("big", "nan", "inf", "none")}
+    params["big"].grad = torch.full((4,), 3e38, device=device)
+    params["nan"].grad = torch.tensor([0.0, float("nan"), 0.0, 0.0], device=device)
+    params["inf"].grad = torch.tensor([[0.0, 0.0], [0.0, -float("inf")], [0.0, 0.0], [0.0, 0.0]], device=device)[:, 1]
+    assert not params["inf"].grad.is_contiguous()
     before = {name: p.grad.clone() for name, p in params.items() if p.grad is not None}
-    names, values = StepGuard.probe(torch.tensor(2.5), params.items())
+    names, values = StepGuard.probe(torch.tensor(2.5, device=device), params.items())
     assert names == ["loss", "gradients"]
     assert [(x.dtype, x.shape) for x in values] == [(torch.float64, (1,)), (torch.float64, (1,))]
     assert torch.cat(values).tolist() == [2.5, 1.0]
     for name, g in before.items():
         torch.testing.assert_close(params[name].grad, g, rtol=0, atol=0, equal_nan=True)
-    _, finite = StepGuard.probe(torch.tensor(2.5), [("big", params["big"]), ("none", params["none"])])
+    _, finite = StepGuard.probe(torch.tensor(2.5, device=device), [("big", params["big"]), ("none", params["none"])])
     assert torch.cat(finite).tolist() == [2.5, 0.0]
+    for alone in ("nan", "inf"):
+        _, flagged = StepGuard.probe(torch.tensor(2.5, device=device), [("big", params["big"]), (alone, params[alone])])
+        assert torch.cat(flagged).tolist() == [2.5, 1.0], alone
     guard = StepGuard()
     assert guard.judge(7, names, torch.cat(values).tolist(), params.items()).action == "skip"
     assert guard.events == [{"step": 7, "event": "skip", "non_finite": "nan"}]
