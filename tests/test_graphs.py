@@ -4,6 +4,7 @@ steps, and the eager modules everywhere outside the trainer's appearance; the en
 inputs give the unpadded ones' values (on the CPU too)."""
 
 import copy
+import functools
 
 import pytest
 import torch
@@ -14,7 +15,8 @@ from warpsky.losses import total_variation
 from warpsky.models import SkyAwareModel
 from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
-from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _EncodersCall, _MLPInputs,
+from warpsky.models.appearance import bake_dc
+from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _BakedDC, _EncodersCall,
                                   _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts)
 from warpsky.train.loop import Trainer
 
@@ -195,9 +197,9 @@ def test_graphed_modules_have_no_capture_hazards():
         "sky": (net.sky, (torch.rand(1, net.sky_embedding_dim, requires_grad=True),)),
         "fine_sky": (net.fine_sky, (torch.rand(1, net.sky_embedding_dim, requires_grad=True),
                                     torch.rand(1, 6, 3, L, L, requires_grad=True))),
-        "appearance_mlp": (_MLPInputs(net.appearance_mlp),
-                           (torch.rand(n, 3, requires_grad=True), torch.rand(n, net.appearance_mlp.feature_dim),
-                            torch.rand(net.appearance_mlp.image_in.in_features, requires_grad=True))),
+        "baked_dc": (_BakedDC(net.appearance_mlp),
+                     (torch.rand(n, 1, 3, requires_grad=True), torch.rand(n, net.appearance_mlp.feature_dim),
+                      torch.rand(1, net.fine_sky_dim, requires_grad=True), torch.rand(1, 16, requires_grad=True))),
     }
     assert net.appearance_mlp.feature_dim > 0
     for name, (module, sample) in cases.items():
@@ -249,10 +251,16 @@ def test_the_encoders_graph_hands_its_sky_to_the_sky_call_of_its_l_s_once():
     torch.testing.assert_close(sky(other), model.sky(other), rtol=0, atol=0)
 
 
+#: the image code's parts (l_sf, l_b) of the MLPs of these tests: 24 in all
+CODE_DIMS = (16, 8)
+
+
 def _mlp_case(n: int, generator: torch.Generator, **like):
-    """(colors [n, 3], features [n, 9], code [24]) requiring gradients, and a cotangent [n, 3]."""
+    """(DC [n, 1, 3], features [n, 9], l_sf [1, 16], l_b [1, 8]) requiring gradients, and a
+    cotangent [n, 1, 3]."""
     make = lambda *shape: torch.randn(*shape, generator=generator).to(**like).requires_grad_(True)  # noqa: E731
-    return make(n, 3), make(n, 9), make(24), torch.randn(n, 3, generator=generator).to(**like)
+    return (make(n, 1, 3), make(n, 9), make(1, CODE_DIMS[0]), make(1, CODE_DIMS[1]),
+            torch.randn(n, 1, 3, generator=generator).to(**like))
 
 
 class _SpyCapture:
@@ -285,33 +293,36 @@ def test_mlp_graph_capacities_grow_by_sqrt_two_from_4096():
 
 
 def test_mlp_graphs_run_the_graph_up_to_its_rows():
-    """MLPGraphs (on the CPU, with a stand-in capture): the eager MLP before the capture and
-    above the graph's rows, the graph at its rows and fewer (fed (colors, features, code), the
-    colours and features its row inputs), the same values either way; a second capture takes
-    the first one's place; fits() holds from just over half the rows to all of them."""
+    """MLPGraphs (on the CPU, with a stand-in capture): the eager bake before the capture and
+    above the graph's rows, the graph at its rows and fewer (fed (DC, features, l_sf, l_b), the
+    DC and features its row inputs), the same values either way; a second capture takes the
+    first one's place; fits() holds from just over half the rows to all of them; code dims that
+    are not the MLP's image code are refused."""
     torch.manual_seed(0)
     mlp = AppearanceMLP(9, 24, 32)
     spy = _SpyCapture()
-    graphs = MLPGraphs(mlp, capture_fn=spy)
+    graphs = MLPGraphs(mlp, CODE_DIMS, capture_fn=spy)
     g = torch.Generator().manual_seed(3)
-    colors, feats, code, _ = _mlp_case(500, g)
-    before = graphs(colors, feats, code)
+    case = _mlp_case(500, g)[:4]
+    before = graphs(*case)
     assert not graphs.captured and spy.replays == 0 and not graphs.fits(500)
     graphs.capture(500)
-    assert graphs.captured and graphs.rows == 500 and spy.samples == [[(500, 3), (500, 9), (24,)]]
+    assert graphs.captured and graphs.rows == 500 and spy.samples == [[(500, 1, 3), (500, 9), (1, 16), (1, 8)]]
     assert spy.rows == (0, 1)
     assert [graphs.fits(n) for n in (250, 251, 500, 501)] == [False, True, True, False]
-    torch.testing.assert_close(graphs(colors, feats, code), before, rtol=0, atol=0)
-    fewer = _mlp_case(499, g)[:3]
-    torch.testing.assert_close(graphs(*fewer), mlp(*fewer), rtol=0, atol=0)
+    torch.testing.assert_close(graphs(*case), before, rtol=0, atol=0)
+    fewer = _mlp_case(499, g)[:4]
+    torch.testing.assert_close(graphs(*fewer), bake_dc(mlp, *fewer), rtol=0, atol=0)
     assert spy.replays == 2
-    more = _mlp_case(501, g)[:3]
-    torch.testing.assert_close(graphs(*more), mlp(*more), rtol=0, atol=0)
+    more = _mlp_case(501, g)[:4]
+    torch.testing.assert_close(graphs(*more), bake_dc(mlp, *more), rtol=0, atol=0)
     assert spy.replays == 2
     graphs.capture(700)
-    assert graphs.rows == 700 and graphs.captures == 2 and spy.samples[1][0] == (700, 3)
+    assert graphs.rows == 700 and graphs.captures == 2 and spy.samples[1][0] == (700, 1, 3)
     graphs(*more)
     assert spy.replays == 3
+    with pytest.raises(ValueError, match=r"code_dims \(16, 9\) do not add up to the MLP's image code of 24"):
+        MLPGraphs(mlp, (16, 9))
 
 
 def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
@@ -325,7 +336,9 @@ def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
     for graphed in (True, False):
         trainer = Trainer(open_scene(synth_scene, cfg), cfg)
         if graphed:
-            trainer.graphs = {"appearance_mlp": MLPGraphs(trainer.model.networks.appearance_mlp, capture_fn=spy)}
+            net = trainer.model.networks
+            trainer.graphs = {"baked_dc": MLPGraphs(net.appearance_mlp, (net.fine_sky_dim, net.config.embedding_dim),
+                                                    capture_fn=spy)}
             MLPGraphs.SMALLEST = 16  # small enough for the refines of the synthetic scene to outgrow
         losses, counts, captures, expected = [], [], 0, None
         try:
@@ -335,9 +348,9 @@ def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
                 if graphed:
                     if expected is None or not expected // 2 < n <= expected:
                         expected, captures = MLPGraphs.capacity(n), captures + 1
-                    mlp = trainer.graphs["appearance_mlp"]
+                    mlp = trainer.graphs["baked_dc"]
                     assert mlp.rows == expected and len(spy.samples) == captures
-                    assert spy.samples[-1][0] == (expected, 3) and spy.replays == step + 1
+                    assert spy.samples[-1][0] == (expected, 1, 3) and spy.replays == step + 1
                     counts.append(n)
         finally:
             MLPGraphs.SMALLEST = 4096
@@ -359,7 +372,7 @@ def test_parts_route_the_calls_inside_the_block_only():
     assert torch.equal(inside, marker)
     torch.testing.assert_close(outside, model.sky(l_s), rtol=0, atol=0)
     assert not torch.equal(outside, marker)
-    with pytest.raises(ValueError, match="only 'encoders', 'sky', 'fine_sky', 'appearance_mlp', 'appearance' can be replaced"):
+    with pytest.raises(ValueError, match="only 'encoders', 'sky', 'fine_sky', 'baked_dc', 'appearance' can be replaced"):
         with model.parts({"background": lambda *_: None}):
             pass
 
@@ -385,7 +398,7 @@ def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
     graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager_model = copy.deepcopy(graphed_model)
     parts = capture_parts(graphed_model)
-    assert sorted(parts) == ["appearance_mlp", "encoders", "fine_sky", "sky"]
+    assert sorted(parts) == ["baked_dc", "encoders", "fine_sky", "sky"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
     like = dict(device="cuda", dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
@@ -428,7 +441,7 @@ def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
     graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
     eager_model = copy.deepcopy(graphed_model)
     parts = capture_parts(graphed_model, canvas=(70, 95), tv=True)
-    assert sorted(parts) == ["appearance", "appearance_mlp"]
+    assert sorted(parts) == ["appearance", "baked_dc"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
     like = dict(device="cuda", dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
@@ -490,7 +503,7 @@ def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(monkeypatch)
     monkeypatch.setattr(_PaddedAppearance, "forward", refuse)
     with pytest.warns(RuntimeWarning, match="appearance failed .*not permitted.*a graph each"):
         parts = capture_parts(net, canvas=(70, 95), tv=True)
-    assert sorted(parts) == ["appearance_mlp", "encoders", "fine_sky", "sky"]
+    assert sorted(parts) == ["baked_dc", "encoders", "fine_sky", "sky"]
     photo = _photo((40, 57), slice(None), torch.Generator().manual_seed(0), device="cuda", dtype=torch.float32)
     l_s, _ = parts["encoders"](*photo)
     torch.testing.assert_close(l_s, net.sky_encoder(photo[0], photo[1]), rtol=1e-5, atol=1e-6)
@@ -560,7 +573,7 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
 @needs_cuda
 def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     """MLPGraphs captured at 5,000 rows, through five Adam steps, against an eager copy, in
-    float64: the residual, the gradients of the colours, features, code and every weight, and
+    float64: the baked DC, the gradients of the DC, features, l_sf, l_b and every weight, and
     the weights after each step, to 1e-10, at 5,000 Gaussians and fewer (through the graph, the
     rows past them zero, also after a call of more) and at 5,001 (eager)."""
     torch.manual_seed(0)
@@ -568,16 +581,16 @@ def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     with torch.no_grad():
         mlp.body[-1].weight.normal_()  # a last layer of full scale, so that every gradient is large
     eager = copy.deepcopy(mlp)
-    graphs = MLPGraphs(mlp)
+    graphs = MLPGraphs(mlp, CODE_DIMS)
     graphs.capture(5000)
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (mlp, eager)]
     g = torch.Generator().manual_seed(4)
     via_graph = []
     for step, n in enumerate((5000, 4999, 3000, 5001, 4000)):
-        colors, feats, code, cotangent = _mlp_case(n, g, device="cuda", dtype=torch.float64)
+        *inputs, cotangent = _mlp_case(n, g, device="cuda", dtype=torch.float64)
         results = []
-        for model, call in ((mlp, graphs), (eager, eager)):
-            x = [t.detach().clone().requires_grad_(True) for t in (colors, feats, code)]
+        for model, call in ((mlp, graphs), (eager, functools.partial(bake_dc, eager))):
+            x = [t.detach().clone().requires_grad_(True) for t in inputs]
             out = call(*x)
             if call is graphs:  # a replay's output lies on the graph's static buffer
                 via_graph.append(out.untyped_storage().data_ptr()

@@ -8,7 +8,7 @@ import torch
 
 from warpsky.config import ModelConfig, RunConfig, with_ablation
 from warpsky.models import LearnedBackground, NeuralSky, SkyAwareModel, compose_sky, positional_encoding
-from warpsky.models.appearance import SH_C0, bake_residual, dc_colors, init_gaussian_features
+from warpsky.models.appearance import SH_C0, bake_dc, bake_residual, dc_colors, init_gaussian_features
 
 SMALL = ModelConfig(
     embedding_dim=8,
@@ -100,6 +100,24 @@ def test_bake_moves_the_rendered_dc_colour_by_the_residual():
     torch.testing.assert_close(dc_colors(baked), dc_colors(sh) + r)
     assert torch.equal(baked[:, 1:], sh[:, 1:])
     torch.testing.assert_close(dc_colors(sh), SH_C0 * sh[:, 0] + 0.5)
+
+
+def test_bake_dc_moves_the_dc_colour_by_the_residual_of_its_image():
+    """bake_dc: the baked DC's colour is the DC colour plus the MLP's residual of that colour,
+    the features and the code concat(l_sf, l_b) (float64), and bake_colors of an SH pair under
+    an appearance of two images bakes image 1's code."""
+    m = small().double()
+    with torch.no_grad():
+        a = m(*[x.double() for x in inputs(b=2)])
+    _, sh, F = gaussians(m)
+    sh, F = sh.double(), F.double()
+    dc = sh[:, :1]
+    baked = bake_dc(m.appearance_mlp, dc, F, a.l_sf[1:], a.l_b[1:])
+    residual = m.appearance_mlp(SH_C0 * dc[:, 0] + 0.5, F, torch.cat([a.l_sf[1], a.l_b[1]]))
+    torch.testing.assert_close(dc_colors(baked), dc_colors(dc) + residual, rtol=1e-12, atol=1e-12)
+    assert residual.abs().max() > 1e-4  # the MLP moves the colour at all
+    whole = m.bake_colors((dc, sh[:, 1:]), F, a, index=1)
+    assert torch.equal(whole[:, :1], baked) and torch.equal(whole[:, 1:], sh[:, 1:])
 
 
 def param_names(m):

@@ -43,7 +43,7 @@ from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.ops.sky_match import GAIN_HALF_PIXELS, GAIN_RANGE, LEVEL_FLOOR, match_terms
 
-from .appearance import (AppearanceMLP, affine_colors, bake_residual, dc_colors, init_gaussian_features,
+from .appearance import (AppearanceMLP, affine_colors, bake_dc, bake_residual, init_gaussian_features,
                          positional_encoding)
 from .compose import LearnedBackground, compose_sky, pixel_ray_directions
 from .encoders import FineSkyEncoder, PhotoEncoder
@@ -72,7 +72,7 @@ __all__ = [
 ]
 
 #: the parts :meth:`SkyAwareModel.parts` can route elsewhere
-REPLACEABLE = ("encoders", "sky", "fine_sky", "appearance_mlp", "appearance")
+REPLACEABLE = ("encoders", "sky", "fine_sky", "baked_dc", "appearance")
 
 #: weight of the building colour fit's pull towards gain 1 and offset 0 (about that of 4
 #: static pixels of mid grey), and the ranges of its gain and offset.
@@ -228,10 +228,11 @@ class SkyAwareModel(nn.Module):
     def parts(self, replacements: dict[str, Callable[..., torch.Tensor]]) -> Iterator[None]:
         """Within the block, calls of the photo encoders (``"encoders"``: (photo, sky_mask,
         static_mask) -> (l_s, l_b), as in :meth:`encode`), the neural sky (``"sky"``), the fine
-        sky encoder (``"fine_sky"``) and the appearance MLP (``"appearance_mlp"``) go to
-        ``replacements``' callables of the same arguments and results (the training step's CUDA
-        graphs, :mod:`warpsky.train.graphs`) instead of the modules; the parts not named stay the
-        modules. ``"appearance"`` takes :meth:`forward`'s whole work for one photo under the sky
+        sky encoder (``"fine_sky"``) and the appearance MLP's bake into the DC term
+        (``"baked_dc"``: (DC [N, 1, 3], features, l_sf [1, E1], l_b [1, E2]) -> DC, as
+        :func:`~warpsky.models.appearance.bake_dc`) go to ``replacements``' callables of the
+        same arguments and results (the training step's CUDA graphs, :mod:`warpsky.train.graphs`)
+        instead of the modules; the parts not named stay the modules. ``"appearance"`` takes :meth:`forward`'s whole work for one photo under the sky
         colour match from its own embeddings: (photo, sky_mask, static_mask, sky_rays, columns)
         -> Appearance. Outside the block, and after it, the modules."""
         unknown = set(replacements) - set(REPLACEABLE)
@@ -357,16 +358,27 @@ class SkyAwareModel(nn.Module):
         """SH [N, K, 3] (or colours [N, 3]) of image ``index`` of ``appearance``, with the MLP's
         colour residual baked into the DC term, then the building colour match's gain and offset
         when the appearance has them: same shape, ready for the rasteriser. The SH may come as
-        the pair (DC [N, 1, 3], higher bands [N, K-1, 3]) (:func:`~warpsky.models.appearance.
-        bake_residual`), baked into SH [N, K, 3]. Without the appearance MLP (appearance_model
-        off) ``sh`` itself (a pair concatenated)."""
+        the pair (DC [N, 1, 3], higher bands [N, K-1, 3]), as training passes them: the DC term
+        baked (the part ``"baked_dc"``, :func:`~warpsky.models.appearance.bake_dc`), then one
+        concatenation into SH [N, K, 3]. Without the appearance MLP (appearance_model off)
+        ``sh`` itself (a pair concatenated)."""
         if self.appearance_mlp is None:
             return torch.cat(sh, dim=1) if isinstance(sh, tuple) else sh
-        code = torch.cat([appearance.l_sf, appearance.l_b], dim=1)[index]  # one select (its backward: one op)
-        baked = bake_residual(sh, self._part("appearance_mlp", self.appearance_mlp)(dc_colors(sh), features, code))
+        l_sf, l_b = appearance.l_sf[index:index + 1], appearance.l_b[index:index + 1]  # views, no select
+        if isinstance(sh, torch.Tensor) and sh.ndim == 2:  # colours
+            baked = bake_residual(sh, self.appearance_mlp(sh, features, torch.cat([l_sf, l_b], dim=1)[0]))
+        else:
+            dc, rest = sh if isinstance(sh, tuple) else (sh[:, :1], sh[:, 1:])
+            baked = torch.cat([self._part("baked_dc", self._baked_dc)(dc, features, l_sf, l_b), rest], dim=1)
         if appearance.colour_gain is None:
             return baked
         return affine_colors(baked, appearance.colour_gain[index], appearance.colour_offset[index])
+
+    def _baked_dc(self, dc: torch.Tensor, features: torch.Tensor | None, l_sf: torch.Tensor,
+                  l_b: torch.Tensor) -> torch.Tensor:
+        """The eager ``"baked_dc"`` part (:meth:`parts`): :func:`~warpsky.models.appearance.bake_dc`
+        of the appearance MLP."""
+        return bake_dc(self.appearance_mlp, dc, features, l_sf, l_b)
 
     def sky_colors(self, directions: torch.Tensor, appearance: Appearance, index: int = 0) -> torch.Tensor:
         """Sky colour [..., 3] along world directions [..., 3] for image ``index`` (seamless

@@ -48,6 +48,17 @@ def bake_residual(sh_or_colors: torch.Tensor | tuple[torch.Tensor, torch.Tensor]
     return torch.cat([dc + (residual / SH_C0).unsqueeze(1), rest], dim=1)
 
 
+def bake_dc(mlp: nn.Module, dc: torch.Tensor, features: torch.Tensor | None, l_sf: torch.Tensor,
+            l_b: torch.Tensor) -> torch.Tensor:
+    """The DC coefficients [N, 1, 3] with ``mlp``'s colour residual for one image baked in (as
+    :func:`bake_residual` does): the residual of the DC colour of ``dc`` [N, 1, 3], the features
+    [N, D] (or None) and the image code concat(``l_sf`` [1, E1], ``l_b`` [1, E2]). From the
+    embeddings to the baked term in one function, which the training step runs as one CUDA
+    graph (:class:`warpsky.train.graphs.MLPGraphs`)."""
+    residual = mlp(dc_colors(dc), features, torch.cat([l_sf, l_b], dim=1)[0])
+    return dc + (residual / SH_C0).unsqueeze(1)
+
+
 def affine_colors(sh_or_colors: torch.Tensor, gain: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
     """SH [N, K, 3] (or colours [N, 3]) whose rendered colour c becomes gain * c + offset (gain,
     offset [3]; before the rasteriser's clamp at 0): for SH every coefficient times the gain and

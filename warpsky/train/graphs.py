@@ -50,6 +50,7 @@ from torch import nn
 
 from warpsky.losses import total_variation
 from warpsky.models import Appearance, SkyAwareModel, sky_match
+from warpsky.models.appearance import bake_dc
 from warpsky.ops.cubemap import cubemap_lookup
 
 
@@ -376,8 +377,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     [1, 1, H, W]) -> (l_s, l_b)) where the model has photo encoders, ``"sky"`` (l_s [1,
     sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
     :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and
-    ``"appearance_mlp"`` (a :class:`MLPGraphs`, whose graph the trainer captures, and captures
-    again as the Gaussians grow) where it has the MLP; {} with none of them. Given the
+    ``"baked_dc"`` (a :class:`MLPGraphs` of the appearance MLP's bake, whose graph the trainer
+    captures, and captures again as the Gaussians grow) where it has the MLP; {} with none of them. Given the
     ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
     sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
     the first three: all of them, the lookup and the match in one graph, and with ``tv`` (the
@@ -391,7 +392,8 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
         where = weight.device if weight is not None else "no device (no parameters)"
         raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {where}")
     like = dict(device=weight.device, dtype=weight.dtype)
-    mlp = {"appearance_mlp": MLPGraphs(networks.appearance_mlp)} if networks.appearance_mlp is not None else {}
+    mlp = ({"baked_dc": MLPGraphs(networks.appearance_mlp, (networks.fine_sky_dim, networks.config.embedding_dim))}
+           if networks.appearance_mlp is not None else {})
     size = networks.sky_encoder.input_size if networks.photo_encoders else None
     if canvas is not None and networks.photo_encoders and networks.sky is not None and networks.config.sky_colour_match:
         hc, wc = canvas
@@ -445,25 +447,28 @@ def _appearance_check_inputs(size: int, canvas: tuple[int, int], like: torch.Ten
             rays, torch.rand(hc, wc, 3, **opts), (torch.rand(hc, wc, **opts) > 0.5).to(like.dtype))
 
 
-class _MLPInputs(nn.Module):
-    """The appearance MLP with fixed arguments for a graph: (colors, features, code), or (colors,
-    code) without per-Gaussian features."""
+class _BakedDC(nn.Module):
+    """:func:`~warpsky.models.appearance.bake_dc` of the appearance MLP ``mlp`` with fixed
+    arguments for a graph: (dc, features, l_sf, l_b), or (dc, l_sf, l_b) without per-Gaussian
+    features."""
 
     def __init__(self, mlp: nn.Module):
         super().__init__()
         self.mlp = mlp
 
-    def forward(self, colors: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
-        features, code = rest if self.mlp.feature_dim else (None, *rest)
-        return self.mlp(colors, features, code)
+    def forward(self, dc: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
+        features, l_sf, l_b = rest if self.mlp.feature_dim else (None, *rest)
+        return bake_dc(self.mlp, dc, features, l_sf, l_b)
 
 
 class MLPGraphs:
-    """(colors [N, 3], features [N, D] or None, image code [E]) -> colour residual [N, 3] of the
-    appearance MLP ``mlp``, for :meth:`SkyAwareModel.parts <warpsky.models.SkyAwareModel.parts>`
-    (``"appearance_mlp"``): through one CUDA graph of ``rows`` >= N rows (the rows past N zero:
+    """(DC [N, 1, 3], features [N, D] or None, l_sf [1, E1], l_b [1, E2]) -> the DC with the
+    appearance MLP ``mlp``'s colour residual baked in (:func:`~warpsky.models.appearance.bake_dc`;
+    ``code_dims`` (E1, E2)), for :meth:`SkyAwareModel.parts <warpsky.models.SkyAwareModel.parts>`
+    (``"baked_dc"``): through one CUDA graph of ``rows`` >= N rows (the rows past N zero:
     :class:`GraphedModule`'s ``rows``) once captured (:meth:`capture`), else (before it, and for more
-    than ``rows``) the eager MLP.
+    than ``rows``) eager. In the graph with the MLP: the DC colour, the image code and the bake,
+    about 6 ops forward and 6 backward that ran eager around it.
 
     N changes at every refine, so the trainer keeps the graph fitting N (:meth:`fits`), and
     captures at :meth:`capacity` (N) where it does not: steps of a factor sqrt(2), so a run from
@@ -476,8 +481,12 @@ class MLPGraphs:
     #: the smallest capacity, rows
     SMALLEST = 4096
 
-    def __init__(self, mlp: nn.Module, warmup: int = 3, capture_fn: Callable = GraphedModule):
-        self.mlp, self.warmup, self.capture_fn = mlp, warmup, capture_fn
+    def __init__(self, mlp: nn.Module, code_dims: tuple[int, int], warmup: int = 3,
+                 capture_fn: Callable = GraphedModule):
+        if sum(code_dims) != mlp.image_in.in_features:
+            raise ValueError(f"code_dims {code_dims} do not add up to the MLP's image code of "
+                             f"{mlp.image_in.in_features}")
+        self.mlp, self.code_dims, self.warmup, self.capture_fn = mlp, code_dims, warmup, capture_fn
         self._graph: Callable | None = None
         self.rows: int | None = None  # the graph's capacity
         self.captures = 0
@@ -509,16 +518,17 @@ class MLPGraphs:
             if weight.device.type == "cuda":
                 torch.cuda.empty_cache()
         like = dict(device=weight.device, dtype=weight.dtype)
-        samples = [torch.zeros(n, 3, **like, requires_grad=True)]
+        samples = [torch.zeros(n, 1, 3, **like, requires_grad=True)]
         if self.mlp.feature_dim:
             samples.append(torch.zeros(n, self.mlp.feature_dim, **like, requires_grad=True))
-        samples.append(torch.zeros(self.mlp.image_in.in_features, **like, requires_grad=True))
+        samples += [torch.zeros(1, e, **like, requires_grad=True) for e in self.code_dims]
         rows = (0, 1) if self.mlp.feature_dim else (0,)
-        self._graph = self.capture_fn(_MLPInputs(self.mlp), tuple(samples), self.warmup, rows=rows)
+        self._graph = self.capture_fn(_BakedDC(self.mlp), tuple(samples), self.warmup, rows=rows)
         self.rows = n
         self.captures += 1
 
-    def __call__(self, colors: torch.Tensor, features: torch.Tensor | None, code: torch.Tensor) -> torch.Tensor:
-        if self._graph is None or colors.shape[0] > self.rows:
-            return self.mlp(colors, features, code)
-        return self._graph(colors, *([features] if self.mlp.feature_dim else []), code)
+    def __call__(self, dc: torch.Tensor, features: torch.Tensor | None, l_sf: torch.Tensor,
+                 l_b: torch.Tensor) -> torch.Tensor:
+        if self._graph is None or dc.shape[0] > self.rows:
+            return bake_dc(self.mlp, dc, features, l_sf, l_b)
+        return self._graph(dc, *([features] if self.mlp.feature_dim else []), l_sf, l_b)

@@ -174,7 +174,7 @@ class Trainer:
         :meth:`~warpsky.train.graphs.MLPGraphs.capacity`, once the photo store's decodes have
         settled (no other thread on the device during a capture); a failed capture warns and
         leaves the MLP eager for the run."""
-        mlp = self.graphs.get("appearance_mlp")
+        mlp = self.graphs.get("baked_dc")
         n = self.model.num_gaussians
         if mlp is None or mlp.fits(n):
             return
@@ -184,7 +184,7 @@ class Trainer:
         except RuntimeError as e:
             warnings.warn(f"CUDA graph capture of the appearance MLP failed ({e}); it runs eager (--no-cuda-graphs "
                           "skips the attempt)", RuntimeWarning, stacklevel=3)
-            del self.graphs["appearance_mlp"]
+            del self.graphs["baked_dc"]
 
     def _make_poses(self) -> tuple[PoseRefiner | None, torch.optim.Adam | None]:
         """The training photos' pose corrections and their Adam (None, None with lr_pose 0)."""
