@@ -27,7 +27,8 @@ the device included, is reported a step), then ``--profile-steps`` more steps wi
 synchronisation after each stage, which gives the share of a step per stage (the synchronisations
 make those steps slower than the timed ones; read the shares, not the sums). Those steps come after
 the run, past the scaled schedule's ``refine_stop``: their densification stage holds no refine,
-which the timed run's column does. ``--host-profile N`` then runs N more
+which the timed run's column does. Each warpsky run's line names the CUDA graphs its trainer
+runs (``Trainer.graphs``; none on the CPU, or where a capture failed). ``--host-profile N`` then runs N more
 steps under cProfile (the Python functions with the most time of their own) and N under
 torch.profiler (the torch ops by host time, and the device time per step), and on CUDA one step with
 torch's sync debug mode, which lists where a step waits for the device: where the host time of a
@@ -325,7 +326,8 @@ def run_warpsky(scene_dir: Path, kind: str, args, device: torch.device) -> dict:
     scores = test_scores(trainer.model, trainer.scene, device) if args.eval else {}
     return dict(run=f"warpsky {kind}", seconds=seconds, its=args.iterations / seconds, peak=peak,
                 densify_ms=1e3 * densify.seconds / args.iterations,
-                gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores)
+                gaussians=trainer.model.num_gaussians, stages=clock.table(), scores=scores,
+                graphs=sorted(trainer.graphs))
 
 
 # ----------------------------------------------------------------------------------------- gsplat
@@ -508,8 +510,8 @@ def main() -> None:
         row = run_gsplat(args.scene, args, device) if kind == "gsplat" else run_warpsky(args.scene, kind, args, device)
         row["steps"] = args.iterations
         print(f"{row['run']}: {row['its']:.1f} it/s, {row['seconds']:.1f} s, peak {row['peak']:.0f} MB, "
-              f"{row['gaussians']:,} Gaussians; stages " + ", ".join(f"{k} {v:.2f} ms" for k, v in row["stages"].items()),
-              flush=True)
+              f"{row['gaussians']:,} Gaussians; stages " + ", ".join(f"{k} {v:.2f} ms" for k, v in row["stages"].items())
+              + (f"; CUDA graphs: {', '.join(row['graphs']) or 'none'}" if "graphs" in row else ""), flush=True)
         rows.append(row)
         if device.type == "cuda":
             torch.cuda.empty_cache()
