@@ -360,6 +360,36 @@ def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
     assert rows[0] == rows[1]
 
 
+def test_trainer_through_the_appearance_call_steps_as_the_eager_trainer(synth_scene):
+    """A trainer whose step runs the appearance through _AppearanceCall (its module eager, as
+    the CPU has no graphs) on a canvas of every training view, and the DC bake through
+    MLPGraphs (a stand-in capture), against one without: the same losses, step for step, to
+    float32 rounding (the colour match sums over the zero-padded canvas), with the TV term of
+    the call's Appearance.sky_tv; every step through both."""
+    cfg = preset("fast").replace(iterations=6, max_side=24, refine_start=1, refine_stop=4, refine_every=2)
+    runs, calls = [], []
+    for routed in (True, False):
+        trainer = Trainer(open_scene(synth_scene, cfg), cfg)
+        net = trainer.model.networks
+        assert cfg.loss.tv and net.config.sky_colour_match and net.sky.implicit is not None
+        if routed:
+            views = [trainer.scene.views[i] for i in trainer.train_ids]
+            module = _PaddedAppearance(net, tv=True)
+
+            def graphed(*inputs):
+                calls.append(tuple(inputs[2].shape))
+                return module(*inputs)
+
+            canvas = (max(v.height for v in views), max(v.width for v in views))
+            spy = _SpyCapture()
+            trainer.graphs = {"appearance": _AppearanceCall(graphed, net, canvas),
+                              "baked_dc": MLPGraphs(net.appearance_mlp, (net.fine_sky_dim, net.config.embedding_dim),
+                                                    capture_fn=spy)}
+        runs.append([trainer.train_step()["total"] for _ in range(6)])
+    assert calls == [(*canvas, 3)] * 6 and spy.replays == 6
+    torch.testing.assert_close(torch.tensor(runs[0]), torch.tensor(runs[1]), rtol=1e-5, atol=1e-7)
+
+
 def test_parts_route_the_calls_inside_the_block_only():
     """SkyAwareModel.parts: the named part's calls go to the replacement inside the block, to the
     module outside it and after it; an unknown name is refused."""
