@@ -232,9 +232,10 @@ class SkyAwareModel(nn.Module):
         (``"baked_dc"``: (DC [N, 1, 3], features, l_sf [1, E1], l_b [1, E2]) -> DC, as
         :func:`~warpsky.models.appearance.bake_dc`) go to ``replacements``' callables of the
         same arguments and results (the training step's CUDA graphs, :mod:`warpsky.train.graphs`)
-        instead of the modules; the parts not named stay the modules. ``"appearance"`` takes :meth:`forward`'s whole work for one photo under the sky
-        colour match from its own embeddings: (photo, sky_mask, static_mask, sky_rays, columns)
-        -> Appearance. Outside the block, and after it, the modules."""
+        instead of the modules; the parts not named stay the modules. ``"appearance"`` takes
+        :meth:`forward`'s whole work for one photo under the sky colour match from its own
+        embeddings: (photo, sky_mask, static_mask, sky_rays, columns) -> Appearance. Outside
+        the block, and after it, the modules."""
         unknown = set(replacements) - set(REPLACEABLE)
         if unknown:
             raise ValueError(f"only {', '.join(map(repr, REPLACEABLE))} can be replaced, got {sorted(unknown)}")

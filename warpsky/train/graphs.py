@@ -11,6 +11,14 @@ then replays one graph where eager PyTorch launched each of their ops (about 57 
 compute ops for the sky parts, about 45 for the encoders: the matrix products, activations,
 convolutions and their backward; docs/benchmarks.md).
 
+Under the sky colour match (the method's default) one graph holds them all with what joins
+them (:class:`_PaddedAppearance`): the sky's lookup along the view's rays, the match and the TV
+of the implicit cubemap, on a canvas that holds every training view. It is the one graph with
+Warp kernels in it, so its replay is checked against the module once at capture
+(:meth:`GraphedModule.check`), and where the capture or the check fails the parts above get a
+graph each. Nothing in a graphed module may make a tensor from host data or read a value on
+the host (the CPU tests look for both).
+
 The encoders' input changes size from step to step (the photo's aspect and, with
 ``TrainConfig.appearance_crop``, the window read), so their graph runs on inputs zero-padded to
 ``input_size`` x ``input_size``, the valid size given as a device tensor
@@ -378,15 +386,15 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     sky_embedding_dim] -> C_sky [1, 6, 3, L, L]; in the encoders' graph where there is one,
     :class:`_SkyOfEncoders`) and ``"fine_sky"`` ((l_s, C_sky) -> l_sf) where it has them, and
     ``"baked_dc"`` (a :class:`MLPGraphs` of the appearance MLP's bake, whose graph the trainer
-    captures, and captures again as the Gaussians grow) where it has the MLP; {} with none of them. Given the
-    ``canvas`` (H, W) that holds every training view, a model with photo encoders, a neural
-    sky and the sky colour match gets ``"appearance"`` (:class:`_AppearanceCall`) in place of
-    the first three: all of them, the lookup and the match in one graph, and with ``tv`` (the
-    loss's TV term on, and an implicit cubemap) its TV as ``Appearance.sky_tv``, its replay
-    checked against the module once (:meth:`GraphedModule.check`); where that capture or
-    check fails (RuntimeError), a warning and the first three. Each takes one image's
-    inputs; ``warmup`` eager iterations run before the capture (no parameter or gradient changes:
-    torch computes them with ``autograd.grad``)."""
+    captures, and captures again as the Gaussians grow) where it has the MLP; {} with none of
+    them. Given the ``canvas`` (H, W) that holds every training view, a model with photo
+    encoders, a neural sky and the sky colour match gets ``"appearance"``
+    (:class:`_AppearanceCall`) in place of the first three: all of them, the lookup and the
+    match in one graph, and with ``tv`` (the loss's TV term on, and an implicit cubemap) its TV
+    as ``Appearance.sky_tv``, its replay checked against the module once
+    (:meth:`GraphedModule.check`); where that capture or check fails (RuntimeError), a warning
+    and the first three. Each takes one image's inputs; ``warmup`` eager iterations run before
+    the capture (no parameter or gradient changes: torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
     if weight is None or weight.device.type != "cuda":
         where = weight.device if weight is not None else "no device (no parameters)"
@@ -396,14 +404,11 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
            if networks.appearance_mlp is not None else {})
     size = networks.sky_encoder.input_size if networks.photo_encoders else None
     if canvas is not None and networks.photo_encoders and networks.sky is not None and networks.config.sky_colour_match:
-        hc, wc = canvas
-        sample = (torch.zeros(2, 3, size, size, **like), torch.tensor([size, size], device=weight.device),
-                  torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, 3, **like), torch.zeros(hc, wc, **like))
         try:
             module = _PaddedAppearance(networks, tv and networks.sky.implicit is not None)
-            graphed = GraphedModule(module, sample, warmup)
-            # the one graph with Warp kernels in it: checked against its module once
-            graphed.check(module, _appearance_check_inputs(size, canvas, weight))
+            graphed = GraphedModule(module, _appearance_inputs(size, canvas, weight, seed=0), warmup)
+            # the one graph with Warp kernels in it: checked against its module once, on other values
+            graphed.check(module, _appearance_inputs(size, canvas, weight, seed=1))
             return {"appearance": _AppearanceCall(graphed, networks, canvas), **mlp}
         except RuntimeError as e:  # the parts' own graphs still spare most of the host time
             warnings.warn(f"CUDA graph capture of the appearance failed ({e}); the encoders, the sky and the fine "
@@ -433,13 +438,15 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     return {**graphed, **mlp}
 
 
-def _appearance_check_inputs(size: int, canvas: tuple[int, int], like: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Inputs of :class:`_PaddedAppearance` for :meth:`GraphedModule.check`: random photos for
-    the encoders of a valid size short of ``size`` on one side, random rays in the ``canvas``
-    with the last rows zero (the canvas past a view), a random photo and a sky mask of about
-    half its pixels, on ``like``'s device and dtype."""
+def _appearance_inputs(size: int, canvas: tuple[int, int], like: torch.Tensor,
+                       seed: int) -> tuple[torch.Tensor, ...]:
+    """Random inputs of :class:`_PaddedAppearance` drawn from ``seed``, the capture's sample
+    and, of another seed, :meth:`GraphedModule.check`'s: photos for the encoders of a valid
+    size short of ``size`` on one side, rays in the ``canvas`` with the last rows zero (the
+    canvas past a view), a photo and a sky mask of about half its pixels, on ``like``'s device
+    and dtype."""
     hc, wc = canvas
-    g = torch.Generator(like.device).manual_seed(1)
+    g = torch.Generator(like.device).manual_seed(seed)
     opts = dict(generator=g, device=like.device, dtype=like.dtype)
     rays = torch.randn(hc, wc, 3, **opts)
     rays[-max(hc // 4, 1):] = 0.0
