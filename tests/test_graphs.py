@@ -17,7 +17,7 @@ from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
 from warpsky.models.appearance import bake_dc
 from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _BakedDC, _EncodersCall,
-                                  _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts)
+                                  _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts, module_gradients)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -204,6 +204,31 @@ def test_graphed_modules_have_no_capture_hazards():
     assert net.appearance_mlp.feature_dim > 0
     for name, (module, sample) in cases.items():
         assert _capture_hazards(module, sample) == [], name
+
+
+def test_graphed_gradients_come_in_their_parameters_layout():
+    """The gradients a graphed backward gives its parameters (module_gradients) have each
+    parameter's strides and autograd's values: the appearance module's autograd.grad gives its
+    fine sky encoder's convolution weights channels-last (on the CPU as here, and on an H200,
+    where the fused Adam refused them, 2026-12-25), AccumulateGrad would not."""
+    torch.manual_seed(0)
+    net = SkyAwareModel(ModelConfig(**SMALL))
+    module = _PaddedAppearance(net, tv=True)
+    S, (hc, wc) = net.sky_encoder.input_size, (30, 40)
+    inputs = (torch.rand(2, 3, S, S), torch.tensor([S, S - 7]), torch.randn(hc, wc, 3), torch.rand(hc, wc, 3),
+              (torch.rand(hc, wc) > 0.5).float())
+    params = [p for p in module.parameters() if p.requires_grad]
+    outs = [o for o in module(*inputs) if o.requires_grad]
+    weights = tuple(torch.randn(o.shape) for o in outs)
+    raw = torch.autograd.grad(outs, params, weights, retain_graph=True, allow_unused=True)
+    laid = module_gradients(outs, params, weights, len(params))
+    moved = [n for (n, p), g in zip(module.named_parameters(), raw) if g is not None and g.stride() != p.stride()]
+    assert "fine_sky.features.0.weight" in moved
+    assert len(laid) == len(params)
+    for p, a, b in zip(params, laid, raw):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.stride() == p.stride() and torch.equal(a, b)
 
 
 def test_padded_encoders_give_the_unpadded_values_and_gradients():

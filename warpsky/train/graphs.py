@@ -107,7 +107,7 @@ class GraphedModule:
         with torch.cuda.stream(side):  # warm-ups off the capture (cuDNN's and cuBLAS's set-up)
             for _ in range(warmup):
                 outs = [o for o in _as_tuple(module(*self.inputs)) if o.requires_grad]
-                torch.autograd.grad(outs, wrt, [torch.ones_like(o) for o in outs], allow_unused=True)
+                module_gradients(outs, wrt, tuple(torch.ones_like(o) for o in outs), len(self.params))
         torch.cuda.current_stream().wait_stream(side)
         self.forward_graph, self.backward_graph = torch.cuda.CUDAGraph(), torch.cuda.CUDAGraph()
         # captured on the warm-ups' stream, which Warp's kernels (the lookup, the match, the TV)
@@ -120,8 +120,7 @@ class GraphedModule:
         self.row_outputs = frozenset(i for i, o in enumerate(outs) if rows and o.ndim and o.shape[0] == self.capacity)
         self.grad_outputs = tuple(torch.zeros_like(outs[i]) for i in self.grad_outputs_of)
         with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool(), stream=side):
-            grads = torch.autograd.grad([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs,
-                                        allow_unused=True)
+            grads = module_gradients([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs, len(self.params))
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
         self.anchor = _anchor(self.inputs[0].device)
         self.input_grads = grads[:len(self.grad_inputs)]
@@ -200,6 +199,23 @@ class GraphedModule:
                 p.grad = g
             else:
                 p.grad.add_(g)
+
+
+def module_gradients(outputs: list[torch.Tensor], wrt: list[torch.Tensor], grad_outputs: tuple[torch.Tensor, ...],
+                     params: int) -> tuple[torch.Tensor | None, ...]:
+    """``torch.autograd.grad(outputs, wrt, grad_outputs)`` (None for what they do not reach), the
+    last ``params`` of ``wrt`` being parameters whose gradients come back laid out as the
+    parameters are (their strides; a copy where autograd's differ): ``AccumulateGrad`` lays a
+    ``.grad`` out so, ``autograd.grad`` does not (a convolution's weight gradient can come
+    channels-last), and the fused Adam takes only gradients of their parameters' strides (the
+    appearance graph's fine sky encoder on an H200, 2026-12-25). Inside a backward graph's
+    capture the copies are part of the graph."""
+    grads = torch.autograd.grad(outputs, wrt, grad_outputs, allow_unused=True)
+    split = len(wrt) - params
+    laid = [g if g is None or g.stride() == p.stride() else
+            torch.empty_strided(p.shape, p.stride(), dtype=p.dtype, device=p.device).copy_(g)
+            for g, p in zip(grads[split:], wrt[split:])]
+    return (*grads[:split], *laid)
 
 
 @functools.cache
