@@ -43,7 +43,7 @@ from warpsky.config import ModelConfig
 from warpsky.ops.cubemap import cubemap_lookup
 from warpsky.ops.sky_match import GAIN_HALF_PIXELS, GAIN_RANGE, LEVEL_FLOOR, match_terms
 
-from .appearance import (AppearanceMLP, affine_colors, bake_dc, bake_residual, init_gaussian_features,
+from .appearance import (AppearanceMLP, affine_colors, bake_dc, bake_residual, image_code, init_gaussian_features,
                          positional_encoding)
 from .compose import LearnedBackground, compose_sky, pixel_ray_directions
 from .encoders import FineSkyEncoder, PhotoEncoder
@@ -367,7 +367,7 @@ class SkyAwareModel(nn.Module):
             return torch.cat(sh, dim=1) if isinstance(sh, tuple) else sh
         l_sf, l_b = appearance.l_sf[index:index + 1], appearance.l_b[index:index + 1]  # views, no select
         if isinstance(sh, torch.Tensor) and sh.ndim == 2:  # colours
-            baked = bake_residual(sh, self.appearance_mlp(sh, features, torch.cat([l_sf, l_b], dim=1)[0]))
+            baked = bake_residual(sh, self.appearance_mlp(sh, features, image_code(l_sf, l_b)))
         else:
             dc, rest = sh if isinstance(sh, tuple) else (sh[:, :1], sh[:, 1:])
             baked = torch.cat([self._part("baked_dc", self._baked_dc)(dc, features, l_sf, l_b), rest], dim=1)

@@ -48,6 +48,11 @@ def bake_residual(sh_or_colors: torch.Tensor | tuple[torch.Tensor, torch.Tensor]
     return torch.cat([dc + (residual / SH_C0).unsqueeze(1), rest], dim=1)
 
 
+def image_code(l_sf: torch.Tensor, l_b: torch.Tensor) -> torch.Tensor:
+    """The MLP's image code [E1 + E2] of one image: concat(``l_sf`` [1, E1], ``l_b`` [1, E2])."""
+    return torch.cat([l_sf, l_b], dim=1)[0]
+
+
 def bake_dc(mlp: nn.Module, dc: torch.Tensor, features: torch.Tensor | None, l_sf: torch.Tensor,
             l_b: torch.Tensor) -> torch.Tensor:
     """The DC coefficients [N, 1, 3] with ``mlp``'s colour residual for one image baked in (as
@@ -55,7 +60,7 @@ def bake_dc(mlp: nn.Module, dc: torch.Tensor, features: torch.Tensor | None, l_s
     [N, D] (or None) and the image code concat(``l_sf`` [1, E1], ``l_b`` [1, E2]). From the
     embeddings to the baked term in one function, which the training step runs as one CUDA
     graph (:class:`warpsky.train.graphs.MLPGraphs`)."""
-    residual = mlp(dc_colors(dc), features, torch.cat([l_sf, l_b], dim=1)[0])
+    residual = mlp(dc_colors(dc), features, image_code(l_sf, l_b))
     return dc + (residual / SH_C0).unsqueeze(1)
 
 
