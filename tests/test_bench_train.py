@@ -1,5 +1,6 @@
 """tools/bench_train.py's probe of gsplat's opacity reset (gsplat 1.5.3's DefaultStrategy never
-runs it; the benchmark's gsplat loop then applies it)."""
+runs it; the benchmark's gsplat loop then applies it), and its report of a call where a run
+failed."""
 
 import importlib.util
 import math
@@ -52,3 +53,38 @@ def test_gsplat_153_skips_its_reset():
     from gsplat.strategy import DefaultStrategy
 
     assert bench_train.gsplat_resets_opacities(DefaultStrategy) is False
+
+
+def _row(run: str, its: float) -> dict:
+    return {"run": run, "steps": 10, "seconds": 10 / its, "its": its, "densify_ms": 0.5, "peak": float("nan"),
+            "gaussians": 1234, "scores": None, "stages": {"loss": 1.25, "other": 0.5, "step": 4.0}}
+
+
+def test_a_failed_run_leaves_the_others_and_is_reported():
+    """A run that raises a RuntimeError gives its message in place of a row, the runs after it
+    still run, and the report lists it under the table; other errors still stop the call."""
+    ran = []
+
+    def run_one(kind):
+        ran.append(kind)
+        if kind == "method":
+            raise RuntimeError("params, grads, exp_avgs, and exp_avg_sqs must have same dtype, device, and layout")
+        return _row(f"warpsky {kind}", {"baseline": 100.0, "method-eager": 40.0}[kind])
+
+    rows, failures = bench_train.run_each(["baseline", "method", "method-eager"], run_one)
+    assert ran == ["baseline", "method", "method-eager"]
+    assert [r["run"] for r in rows] == ["warpsky baseline", "warpsky method-eager"]
+    assert failures == {"method": "RuntimeError: params, grads, exp_avgs, and exp_avg_sqs must have same dtype, "
+                                  "device, and layout"}
+    text = bench_train.report(rows, "a machine", failures)
+    assert "| warpsky baseline | 10 | 0.1 | 100.0 | 0.50 | - | 1,234 | - | - |" in text
+    assert "| loss | 1.25 | 1.25 |" in text
+    assert text.endswith("Failed runs (no figures):\n\n- method: RuntimeError: params, grads, exp_avgs, and "
+                         "exp_avg_sqs must have same dtype, device, and layout\n")
+    assert "Failed runs" not in bench_train.report(rows, "a machine")
+
+    def broken(kind):
+        raise KeyError(kind)
+
+    with pytest.raises(KeyError):
+        bench_train.run_each(["baseline"], broken)

@@ -53,6 +53,9 @@ Gaussians stay those of step 2), e.g. 15,002 for steps after the schedule's ``re
 On the CPU kornia's SSIM (``warpsky.losses._dssim``, about 180 ops) stands in for CUDA's two
 fused launches.
 
+A run that raises a RuntimeError is reported under the table with its message, the runs after it
+still run, and the call exits non-zero; where the method's warm-up fails, the baseline's warms up.
+
 The run ``method-eager`` is the method with ``TrainConfig.cuda_graphs`` off (its photo encoders,
 neural sky, fine sky encoder and appearance MLP eager, warpsky/train/graphs.py): ``--runs baseline
 method method-eager`` measures what the graphs buy on one card in one run.
@@ -68,6 +71,7 @@ import sys
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -277,14 +281,13 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
         loop.sky_aware_loss, torch.Tensor.backward, loop.step_adams = saved["loss"], saved["backward"], saved["adam"]
 
 
-def warm_up(scene_dir: Path, args, device: torch.device, steps: int = 3) -> None:
-    """``steps`` steps of a throwaway trainer (the method's when it is among ``args.runs``, else
-    the baseline's, which needs no masks): Warp compiles (or loads) every kernel the runs use,
+def warm_up(scene_dir: Path, kind: str, args, device: torch.device, steps: int = 3) -> None:
+    """``steps`` steps of a throwaway trainer of ``kind`` (the method's when it is among
+    ``args.runs``, else the baseline's, which needs no masks): Warp compiles (or loads) every kernel the runs use,
     the SSIM of gsplat's loop included, and cuBLAS / cuDNN start, outside the timed loops. With
     gsplat among the runs, one gsplat rasterization of the trainer's Gaussians too: gsplat builds
     its CUDA extension at first use (112 s on an H100 on 2026-12-21, which fell inside gsplat's
     timed loop and gave it 3.4 it/s instead of about 130)."""
-    kind = "method" if any(k.startswith("method") for k in args.runs) else "baseline"
     trainer = warpsky_trainer(scene_dir, kind, args, device, total_steps(args))
     for _ in range(steps):
         driver_step(trainer)
@@ -456,7 +459,24 @@ def count_warpsky(scene_dir: Path, kind: str, args, device: torch.device, warm: 
 
 # ------------------------------------------------------------------------------------------ report
 
-def report(rows: list[dict], header: str) -> str:
+def run_each(kinds: list[str], run_one: Callable[[str], dict]) -> tuple[list[dict], dict[str, str]]:
+    """(rows, failures): ``run_one(kind)``'s row for each of ``kinds`` in order, and for a run
+    that raises a RuntimeError (a CUDA error, a refused capture, an optimiser's refusal) its
+    message by kind in place of a row, printed as it happens; the runs after it still run, so
+    that one broken run leaves the call's other figures (the H200 call of 2026-12-25, 14:33 UTC,
+    lost gsplat's and the baseline's to the method's error)."""
+    rows, failures = [], {}
+    for kind in kinds:
+        try:
+            rows.append(run_one(kind))
+        except RuntimeError as e:
+            failures[kind] = f"{type(e).__name__}: {e}"
+            print(f"{kind}: failed, {failures[kind]}", flush=True)
+    return rows, failures
+
+
+def report(rows: list[dict], header: str, failures: dict[str, str] | None = None) -> str:
+    """The markdown of a call's runs (``rows``) and where each failed (``failures``, by run)."""
     lines = [f"### training speed, {header}", "",
              "| run | steps | seconds | it/s | densification, host ms a step | peak device MB | Gaussians at the end "
              "| test PSNR full / half | test SSIM |",
@@ -473,6 +493,8 @@ def report(rows: list[dict], header: str) -> str:
               "| stage | " + " | ".join(r["run"] for r in rows) + " |", "|---|" + "---|" * len(rows)]
     for k in [*stages, "other", "step"]:
         lines.append(f"| {k} | " + " | ".join(f"{r['stages'][k]:.2f}" if k in r["stages"] else "-" for r in rows) + " |")
+    if failures:
+        lines += ["", "Failed runs (no figures):", ""] + [f"- {kind}: {why}" for kind, why in failures.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -504,23 +526,36 @@ def main() -> None:
         for kind in (k for k in args.runs if k != "gsplat"):
             print(f"op count, warpsky {kind}:\n" + count_warpsky(args.scene, kind, args, device), flush=True)
         return
-    warm_up(args.scene, args, device)
-    rows = []
-    for kind in args.runs:
-        row = run_gsplat(args.scene, args, device) if kind == "gsplat" else run_warpsky(args.scene, kind, args, device)
+    warm = "method" if any(k.startswith("method") for k in args.runs) else "baseline"
+    try:
+        warm_up(args.scene, warm, args, device)
+    except RuntimeError as e:
+        if warm == "baseline":
+            raise
+        print(f"the method's warm-up failed ({e}); warming up with the baseline", flush=True)
+        warm_up(args.scene, "baseline", args, device)
+
+    def run_one(kind: str) -> dict:
+        try:
+            row = run_gsplat(args.scene, args, device) if kind == "gsplat" else run_warpsky(args.scene, kind, args, device)
+        finally:
+            if device.type == "cuda":
+                torch.cuda.empty_cache()
         row["steps"] = args.iterations
         print(f"{row['run']}: {row['its']:.1f} it/s, {row['seconds']:.1f} s, peak {row['peak']:.0f} MB, "
               f"{row['gaussians']:,} Gaussians; stages " + ", ".join(f"{k} {v:.2f} ms" for k, v in row["stages"].items())
               + (f"; CUDA graphs: {', '.join(row['graphs']) or 'none'}" if "graphs" in row else ""), flush=True)
-        rows.append(row)
-        if device.type == "cuda":
-            torch.cuda.empty_cache()
-    text = report(rows, header)
+        return row
+
+    rows, failures = run_each(args.runs, run_one)
+    text = report(rows, header, failures)
     print(text)
     if not args.no_append:
         with open(args.output, "a") as f:
             f.write("\n" + text)
         print(f"appended to {args.output}")
+    if failures:
+        sys.exit(f"{len(failures)} of {len(args.runs)} runs failed: {', '.join(failures)}")
 
 
 if __name__ == "__main__":
