@@ -1,7 +1,8 @@
 """The training step's CUDA graphs of the photo encoders, the neural sky and the fine sky encoder
 (warpsky/train/graphs.py): the same values and gradients as the eager modules, over optimiser
 steps, and the eager modules everywhere outside the trainer's appearance; the encoders' padded
-inputs give the unpadded ones' values (on the CPU too)."""
+inputs give the unpadded ones' values. The graphs' tests run on cuda:0 where present and on the
+CPU through an emulated capture (tests/graph_emulation.py), so CI runs the graphs' own code."""
 
 import copy
 import functools
@@ -9,6 +10,8 @@ import functools
 import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
+
+from graph_emulation import emulate
 
 from warpsky.config import ModelConfig, preset
 from warpsky.losses import total_variation
@@ -22,6 +25,16 @@ from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
 needs_cuda = pytest.mark.skipif(not CUDA, reason="CUDA graphs need a CUDA device; none here")
+
+
+@pytest.fixture(params=["cpu", pytest.param("cuda", marks=needs_cuda)])
+def graph_device(request, monkeypatch) -> str:
+    """The device a test of the graphs runs on: the CPU through the emulated capture
+    (tests/graph_emulation.py: the graphs' own code, replays of recorded ops), and cuda:0 where
+    there is one (torch's capture)."""
+    if request.param == "cpu":
+        emulate(monkeypatch)
+    return request.param
 
 SMALL = dict(embedding_dim=16, encoder_input_size=64, encoder_channels=(8, 16), cubemap_channels=4, cubemap_size=16,
              sky_hidden=32, fine_sky_input_size=16, fine_sky_channels=(8, 16), fine_sky_dim=16, appearance_hidden=32)
@@ -442,20 +455,19 @@ def test_trainer_on_the_cpu_runs_the_eager_modules(synth_scene):
     assert Trainer(open_scene(synth_scene, cfg), cfg).graphs == {}
 
 
-@needs_cuda
-def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
+def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps(graph_device):
     """A step of Adam for each photo of PHOTOS (each a new size of the encoders' input) on a loss
     through the graphed encoders, sky and fine encoder, and the same steps on an eager copy, in
     float64 (no TF32, and rounding far below the tolerance, so that only the graphs' own mistakes
     could show): the loss, the gradients of every parameter, and the parameters after each step
     agree to 1e-10 (the graphs read the parameters that the optimiser updates in place)."""
     torch.manual_seed(0)
-    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
+    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).to(graph_device).double()
     eager_model = copy.deepcopy(graphed_model)
     parts = capture_parts(graphed_model)
     assert sorted(parts) == ["baked_dc", "encoders", "fine_sky", "sky"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
-    like = dict(device="cuda", dtype=torch.float64)
+    like = dict(device=graph_device, dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
     for step, (shape, columns) in enumerate(PHOTOS):
         photo = _photo(shape, columns, g, **like)
@@ -484,8 +496,7 @@ def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps():
             assert err <= 1e-10, f"{name} after step {step}: max abs diff {err:.3g}"
 
 
-@needs_cuda
-def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
+def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps(graph_device):
     """The appearance graph (capture_parts with a canvas) against SkyAwareModel.forward on an
     eager copy: a step of Adam for each photo of PHOTOS on a loss through every field of the
     Appearance, in float64 but for the cubemap lookup (float32 in both: its backward's atomic
@@ -493,12 +504,12 @@ def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps():
     1e-5 of their scale; a wrong padding, a dropped gradient or a stale input would be off by
     far more."""
     torch.manual_seed(0)
-    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
+    graphed_model = SkyAwareModel(ModelConfig(**SMALL)).to(graph_device).double()
     eager_model = copy.deepcopy(graphed_model)
     parts = capture_parts(graphed_model, canvas=(70, 95), tv=True)
     assert sorted(parts) == ["appearance", "baked_dc"]
     opts = [torch.optim.Adam(m.parameters(), lr=1e-2) for m in (graphed_model, eager_model)]
-    like = dict(device="cuda", dtype=torch.float64)
+    like = dict(device=graph_device, dtype=torch.float64)
     g = torch.Generator().manual_seed(2)
 
     def close(a, b, what):
@@ -544,13 +555,12 @@ def _reachable(node) -> list:
     return seen
 
 
-@needs_cuda
-def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(monkeypatch):
+def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(graph_device, monkeypatch):
     """Where the appearance graph cannot be captured (here its module raises as a refused
     capture does), capture_parts warns and gives the graph of each part instead, which run:
     the encoders' l_s is the eager encoder's."""
     torch.manual_seed(0)
-    net = SkyAwareModel(ModelConfig(**SMALL)).cuda()
+    net = SkyAwareModel(ModelConfig(**SMALL)).to(graph_device)
 
     def refuse(self, *inputs):
         raise RuntimeError("operation not permitted when stream is capturing")
@@ -559,13 +569,12 @@ def test_a_failed_appearance_capture_falls_back_to_the_parts_graphs(monkeypatch)
     with pytest.warns(RuntimeWarning, match="appearance failed .*not permitted.*a graph each"):
         parts = capture_parts(net, canvas=(70, 95), tv=True)
     assert sorted(parts) == ["baked_dc", "encoders", "fine_sky", "sky"]
-    photo = _photo((40, 57), slice(None), torch.Generator().manual_seed(0), device="cuda", dtype=torch.float32)
+    photo = _photo((40, 57), slice(None), torch.Generator().manual_seed(0), device=graph_device, dtype=torch.float32)
     l_s, _ = parts["encoders"](*photo)
     torch.testing.assert_close(l_s, net.sky_encoder(photo[0], photo[1]), rtol=1e-5, atol=1e-6)
 
 
-@needs_cuda
-def test_graph_check_finds_a_replay_that_differs_from_its_module():
+def test_graph_check_finds_a_replay_that_differs_from_its_module(graph_device):
     """GraphedModule.check: a replay that agrees passes and leaves no gradient set; once the
     module computes something else than what was captured (a host constant the graph baked in),
     the check names the output that differs."""
@@ -577,9 +586,9 @@ def test_graph_check_finds_a_replay_that_differs_from_its_module():
         def forward(self, x):
             return self.lin(x) * self.k
 
-    module = Scaled().cuda()
-    graphed = GraphedModule(module, (torch.zeros(4, 3, device="cuda"),))
-    x = torch.rand(4, 3, device="cuda")
+    module = Scaled().to(graph_device)
+    graphed = GraphedModule(module, (torch.zeros(4, 3, device=graph_device),))
+    x = torch.rand(4, 3, device=graph_device)
     graphed.check(module, (x,))
     assert all(p.grad is None for p in module.parameters())
     module.k = 3.0
@@ -587,20 +596,19 @@ def test_graph_check_finds_a_replay_that_differs_from_its_module():
         graphed.check(module, (x,))
 
 
-@needs_cuda
-def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
+def test_graphed_parameters_get_their_gradients_without_autograd_nodes(graph_device):
     """The graphed neural sky (GraphedModule): no parameter of it is an input of the replay's
     autograd graph (no AccumulateGrad node of one is reachable from the output), yet after the
     backward each holds the eager module's gradient to 1e-10 (float64), and a parameter whose
     .grad was already set (as a parameter the step also uses outside the graph) gets the graph's
     gradient added to it; also where the input requires no gradient."""
     torch.manual_seed(0)
-    model = SkyAwareModel(ModelConfig(**SMALL)).cuda().double()
+    model = SkyAwareModel(ModelConfig(**SMALL)).to(graph_device).double()
     eager = copy.deepcopy(model)
-    like = dict(device="cuda", dtype=torch.float64)
+    like = dict(device=graph_device, dtype=torch.float64)
     sky = GraphedModule(model.sky, (torch.zeros(1, 16, **like, requires_grad=True),))
     l_s = torch.randn(1, 16, **like, requires_grad=True)
-    weight = torch.randn(1, 6, 4, 16, 16, **like)
+    weight = torch.randn(1, 6, 3, 16, 16, **like)
     cube = sky(l_s)
     leaves = [n.variable for n in _reachable(cube.grad_fn) if type(n).__name__ == "AccumulateGrad"]
     assert len(leaves) == 2 and any(v is l_s for v in leaves)  # l_s, and the replay's anchor
@@ -625,14 +633,13 @@ def test_graphed_parameters_get_their_gradients_without_autograd_nodes():
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-10, atol=1e-10, msg=name)
 
 
-@needs_cuda
-def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
+def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps(graph_device):
     """MLPGraphs captured at 5,000 rows, through five Adam steps, against an eager copy, in
     float64: the baked DC, the gradients of the DC, features, l_sf, l_b and every weight, and
     the weights after each step, to 1e-10, at 5,000 Gaussians and fewer (through the graph, the
     rows past them zero, also after a call of more) and at 5,001 (eager)."""
     torch.manual_seed(0)
-    mlp = AppearanceMLP(9, 24, 32).cuda().double()
+    mlp = AppearanceMLP(9, 24, 32).to(graph_device).double()
     with torch.no_grad():
         mlp.body[-1].weight.normal_()  # a last layer of full scale, so that every gradient is large
     eager = copy.deepcopy(mlp)
@@ -642,7 +649,7 @@ def test_cuda_mlp_graph_matches_the_eager_mlp_over_optimiser_steps():
     g = torch.Generator().manual_seed(4)
     via_graph = []
     for step, n in enumerate((5000, 4999, 3000, 5001, 4000)):
-        *inputs, cotangent = _mlp_case(n, g, device="cuda", dtype=torch.float64)
+        *inputs, cotangent = _mlp_case(n, g, device=graph_device, dtype=torch.float64)
         results = []
         for model, call in ((mlp, graphs), (eager, functools.partial(bake_dc, eager))):
             x = [t.detach().clone().requires_grad_(True) for t in inputs]
@@ -672,6 +679,9 @@ def _first_step_gradients(trainer: Trainer) -> dict[str, torch.Tensor]:
 
     def record(loss, named):
         seen.update({n: p.grad.clone() for n, p in named if p.grad is not None})
+        # laid out as their parameters, as the fused Adam's CUDA kernel takes them (its CPU one does not check)
+        moved = [n for n, p in named if p.grad is not None and p.grad.stride() != p.stride()]
+        assert moved == [], f"gradients in another layout than their parameters': {moved}"
         return probe(loss, named)
 
     trainer.guard.probe = record
@@ -679,10 +689,10 @@ def _first_step_gradients(trainer: Trainer) -> dict[str, torch.Tensor]:
     return seen
 
 
-@needs_cuda
-def test_a_trainer_with_cuda_graphs_steps_as_one_without(synth_scene):
-    """The first method step on cuda with the graphs and without, from the same seed: every
-    parameter's gradient agrees to a relative (L2) error of 1e-3. Float32 on the GPU: the
+def test_a_trainer_with_cuda_graphs_steps_as_one_without(graph_device, synth_scene):
+    """The first method step with the graphs and without, from the same seed: every
+    parameter's gradient agrees to a relative (L2) error of 1e-3, and each lies in its
+    parameter's layout (the fused Adam's CUDA kernel takes no other). Float32 on the GPU: the
     rasteriser's and the cubemap lookup's atomic sums and cuDNN's TF32 convolutions reorder and
     round, so the two are not bit-equal; a graph that dropped or mixed up a gradient would be
     off by about 1. The float64 test above checks the graphs to 1e-10."""
@@ -690,7 +700,7 @@ def test_a_trainer_with_cuda_graphs_steps_as_one_without(synth_scene):
     grads = []
     for graphs in (True, False):
         c = cfg.replace(cuda_graphs=graphs)
-        trainer = Trainer(open_scene(synth_scene, c), c, "cuda")
+        trainer = Trainer(open_scene(synth_scene, c), c, graph_device)
         assert bool(trainer.graphs) == graphs
         grads.append(_first_step_gradients(trainer))
     with_graphs, without = grads

@@ -62,6 +62,13 @@ from warpsky.models.appearance import bake_dc
 from warpsky.ops.cubemap import cubemap_lookup
 
 
+def captures_on(device: torch.device) -> bool:
+    """Whether the networks' graphs are captured on ``device``: CUDA's only (the one test for
+    it, of the trainer and :func:`capture_parts`; the CPU tests replace it to run the graphs'
+    code through an emulated capture, tests/graph_emulation.py)."""
+    return device.type == "cuda"
+
+
 def _as_tuple(x) -> tuple:
     return x if isinstance(x, tuple) else (x,)
 
@@ -412,7 +419,7 @@ def capture_parts(networks: SkyAwareModel, warmup: int = 3, canvas: tuple[int, i
     and the first three. Each takes one image's inputs; ``warmup`` eager iterations run before
     the capture (no parameter or gradient changes: torch computes them with ``autograd.grad``)."""
     weight = next(networks.parameters(), None)
-    if weight is None or weight.device.type != "cuda":
+    if weight is None or not captures_on(weight.device):
         where = weight.device if weight is not None else "no device (no parameters)"
         raise ValueError(f"CUDA graphs need the networks on a CUDA device, they are on {where}")
     like = dict(device=weight.device, dtype=weight.dtype)

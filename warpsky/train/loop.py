@@ -53,7 +53,7 @@ from warpsky.strategy import DefaultStrategy
 
 from .gaussians import batch_adam, exponential_lr, init_gaussians, make_optimizers, step_adams
 from .distributed import World
-from .graphs import capture_parts
+from . import graphs as graph_capture
 from .guard import StepGuard, TrainingDiverged
 from .photos import PREFETCH, DrawOrder, PhotoStore
 from .poses import PoseRefiner
@@ -154,14 +154,14 @@ class Trainer:
         CUDA, with ``TrainConfig.cuda_graphs``, and when this process renders one photo a step
         (each graph replayed once between optimiser steps, as that module requires); else {}."""
         t, networks = self.cfg.train, self.model.networks
-        if networks is None or not t.cuda_graphs or self.device.type != "cuda":
+        if networks is None or not t.cuda_graphs or not graph_capture.captures_on(self.device):
             return {}
         if len(self.slots) != 1:
             return {}
         try:
             views = [self.scene.views[i] for i in self.train_ids]
-            return capture_parts(networks, canvas=(max(v.height for v in views), max(v.width for v in views)),
-                                 tv=self.cfg.loss.tv)
+            canvas = (max(v.height for v in views), max(v.width for v in views))
+            return graph_capture.capture_parts(networks, canvas=canvas, tv=self.cfg.loss.tv)
         except RuntimeError as e:  # a torch or driver that cannot capture: the step runs them eager
             warnings.warn(f"CUDA graph capture of the networks failed ({e}); their modules run eager "
                           "(--no-cuda-graphs skips the attempt)", RuntimeWarning, stacklevel=2)
