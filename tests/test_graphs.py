@@ -301,23 +301,6 @@ def _mlp_case(n: int, generator: torch.Generator, **like):
             torch.randn(n, 1, 3, generator=generator).to(**like))
 
 
-class _SpyCapture:
-    """A stand-in for GraphedModule on the CPU: the 'graph' is the module itself, each call of it
-    counted; the samples of each capture kept."""
-
-    def __init__(self):
-        self.samples, self.replays = [], 0
-
-    def __call__(self, module, samples, num_warmup_iters, rows=()):
-        self.samples.append([tuple(t.shape) for t in samples])
-        self.rows = rows
-
-        def replay(*args):
-            self.replays += 1
-            return module(*args)
-        return replay
-
-
 def test_mlp_graph_capacities_grow_by_sqrt_two_from_4096():
     """MLPGraphs.capacity: 4,096 rows up to 4,096 Gaussians, then steps of about sqrt(2) in
     multiples of 256, each the smallest of them that holds n."""
@@ -330,101 +313,75 @@ def test_mlp_graph_capacities_grow_by_sqrt_two_from_4096():
     assert all(b % 256 == 0 and 1.40 < b / a < 1.45 for a, b in zip(steps, steps[1:]))
 
 
-def test_mlp_graphs_run_the_graph_up_to_its_rows():
-    """MLPGraphs (on the CPU, with a stand-in capture): the eager bake before the capture and
-    above the graph's rows, the graph at its rows and fewer (fed (DC, features, l_sf, l_b), the
-    DC and features its row inputs), the same values either way; a second capture takes the
-    first one's place; fits() holds from just over half the rows to all of them; code dims that
-    are not the MLP's image code are refused."""
+def test_mlp_graphs_run_the_graph_up_to_its_rows(monkeypatch):
+    """MLPGraphs (on the CPU, through the emulated capture, float64): the eager bake before the
+    capture and above the graph's rows, the graph at its rows and fewer (fed (DC, features,
+    l_sf, l_b), the DC and features its row inputs), the same values either way; a second
+    capture takes the first one's place; fits() holds from just over half the rows to all of
+    them; code dims that are not the MLP's image code are refused."""
+    emulate(monkeypatch)
     torch.manual_seed(0)
-    mlp = AppearanceMLP(9, 24, 32)
-    spy = _SpyCapture()
-    graphs = MLPGraphs(mlp, CODE_DIMS, capture_fn=spy)
+    mlp = AppearanceMLP(9, 24, 32).double()
+    graphs = MLPGraphs(mlp, CODE_DIMS)
     g = torch.Generator().manual_seed(3)
-    case = _mlp_case(500, g)[:4]
+    like = dict(device="cpu", dtype=torch.float64)
+    case = _mlp_case(500, g, **like)[:4]
     before = graphs(*case)
-    assert not graphs.captured and spy.replays == 0 and not graphs.fits(500)
+    assert not graphs.captured and not graphs.fits(500)
     graphs.capture(500)
-    assert graphs.captured and graphs.rows == 500 and spy.samples == [[(500, 1, 3), (500, 9), (1, 16), (1, 8)]]
-    assert spy.rows == (0, 1)
+    graph = graphs._graph
+    assert graphs.captured and graphs.rows == 500 and graphs.captures == 1
+    assert [tuple(t.shape) for t in graph.inputs] == [(500, 1, 3), (500, 9), (1, 16), (1, 8)]
+    assert graph.row_inputs == {0, 1}
     assert [graphs.fits(n) for n in (250, 251, 500, 501)] == [False, True, True, False]
-    torch.testing.assert_close(graphs(*case), before, rtol=0, atol=0)
-    fewer = _mlp_case(499, g)[:4]
-    torch.testing.assert_close(graphs(*fewer), bake_dc(mlp, *fewer), rtol=0, atol=0)
-    assert spy.replays == 2
-    more = _mlp_case(501, g)[:4]
+    torch.testing.assert_close(graphs(*case), before, rtol=1e-12, atol=1e-12)
+    fewer = _mlp_case(499, g, **like)[:4]
+    torch.testing.assert_close(graphs(*fewer), bake_dc(mlp, *fewer), rtol=1e-12, atol=1e-12)
+    assert graph.forward_graph.replays == 2
+    more = _mlp_case(501, g, **like)[:4]
     torch.testing.assert_close(graphs(*more), bake_dc(mlp, *more), rtol=0, atol=0)
-    assert spy.replays == 2
+    assert graph.forward_graph.replays == 2
     graphs.capture(700)
-    assert graphs.rows == 700 and graphs.captures == 2 and spy.samples[1][0] == (700, 1, 3)
-    graphs(*more)
-    assert spy.replays == 3
+    assert graphs.rows == 700 and graphs.captures == 2 and tuple(graphs._graph.inputs[0].shape) == (700, 1, 3)
+    torch.testing.assert_close(graphs(*more), bake_dc(mlp, *more), rtol=1e-12, atol=1e-12)
+    assert graphs._graph.forward_graph.replays == 1 and graph.forward_graph.replays == 2
     with pytest.raises(ValueError, match=r"code_dims \(16, 9\) do not add up to the MLP's image code of 24"):
         MLPGraphs(mlp, (16, 9))
 
 
-def test_trainer_keeps_the_mlp_graph_fitting_the_gaussians(synth_scene):
-    """Trainer._prepare_mlp_graph (on the CPU, with a stand-in capture routed as on CUDA): a
-    capture at the first step, at the capacity of its Gaussians, another only when a refine
-    leaves them outside what the graph fits; the graph replayed at every step; the losses step
-    for step those of a trainer without it."""
+def test_a_graphed_trainer_steps_as_the_eager_trainer_through_refines(synth_scene, monkeypatch):
+    """A trainer of the method with its graphs (on the CPU, through the emulated capture) and one
+    without, over steps whose refines change the Gaussians: the appearance graph (on a canvas of
+    every training view, with the TV term) replayed once a step each way, the MLP graph captured at the
+    first step at the capacity of its Gaussians and again only when a refine leaves them outside
+    what it fits, replayed once a step; the same losses step for step to float32 rounding (the
+    colour match sums over the zero-padded canvas, the MLP over padded rows)."""
+    emulate(monkeypatch)
+    monkeypatch.setattr(MLPGraphs, "SMALLEST", 16)  # small enough for the synthetic scene's refines to outgrow
     cfg = preset("fast").replace(iterations=8, max_side=24, refine_start=1, refine_stop=6, refine_every=2)
-    rows = []
-    spy = _SpyCapture()
+    assert cfg.loss.tv
+    runs = []
     for graphed in (True, False):
-        trainer = Trainer(open_scene(synth_scene, cfg), cfg)
-        if graphed:
-            net = trainer.model.networks
-            trainer.graphs = {"baked_dc": MLPGraphs(net.appearance_mlp, (net.fine_sky_dim, net.config.embedding_dim),
-                                                    capture_fn=spy)}
-            MLPGraphs.SMALLEST = 16  # small enough for the refines of the synthetic scene to outgrow
+        c = cfg.replace(cuda_graphs=graphed)
+        trainer = Trainer(open_scene(synth_scene, c), c)
+        assert sorted(trainer.graphs) == (["appearance", "baked_dc"] if graphed else [])
         losses, counts, captures, expected = [], [], 0, None
-        try:
-            for step in range(8):
-                n = trainer.model.num_gaussians
-                losses.append(trainer.train_step()["total"])
-                if graphed:
-                    if expected is None or not expected // 2 < n <= expected:
-                        expected, captures = MLPGraphs.capacity(n), captures + 1
-                    mlp = trainer.graphs["baked_dc"]
-                    assert mlp.rows == expected and len(spy.samples) == captures
-                    assert spy.samples[-1][0] == (expected, 1, 3) and spy.replays == step + 1
-                    counts.append(n)
-        finally:
-            MLPGraphs.SMALLEST = 4096
-        rows.append(losses)
+        for step in range(8):
+            n = trainer.model.num_gaussians
+            losses.append(trainer.train_step()["total"])
+            if graphed:
+                appearance, mlp = trainer.graphs["appearance"].encoders.graphed, trainer.graphs["baked_dc"]
+                # one replay each way a step, after the one of its check at capture
+                assert appearance.forward_graph.replays == appearance.backward_graph.replays == step + 2
+                if expected is None or not expected // 2 < n <= expected:
+                    expected, captures, since = MLPGraphs.capacity(n), captures + 1, 0
+                since += 1
+                assert mlp.rows == expected and mlp.captures == captures
+                assert mlp._graph.forward_graph.replays == mlp._graph.backward_graph.replays == since
+                counts.append(n)
+        runs.append(losses)
         if graphed:
             assert len(set(counts)) > 1 and captures > 1, counts  # the refines changed the count and a capture followed
-    assert rows[0] == rows[1]
-
-
-def test_trainer_through_the_appearance_call_steps_as_the_eager_trainer(synth_scene):
-    """A trainer whose step runs the appearance through _AppearanceCall (its module eager, as
-    the CPU has no graphs) on a canvas of every training view, and the DC bake through
-    MLPGraphs (a stand-in capture), against one without: the same losses, step for step, to
-    float32 rounding (the colour match sums over the zero-padded canvas), with the TV term of
-    the call's Appearance.sky_tv; every step through both."""
-    cfg = preset("fast").replace(iterations=6, max_side=24, refine_start=1, refine_stop=4, refine_every=2)
-    runs, calls = [], []
-    for routed in (True, False):
-        trainer = Trainer(open_scene(synth_scene, cfg), cfg)
-        net = trainer.model.networks
-        assert cfg.loss.tv and net.config.sky_colour_match and net.sky.implicit is not None
-        if routed:
-            views = [trainer.scene.views[i] for i in trainer.train_ids]
-            module = _PaddedAppearance(net, tv=True)
-
-            def graphed(*inputs):
-                calls.append(tuple(inputs[2].shape))
-                return module(*inputs)
-
-            canvas = (max(v.height for v in views), max(v.width for v in views))
-            spy = _SpyCapture()
-            trainer.graphs = {"appearance": _AppearanceCall(graphed, net, canvas),
-                              "baked_dc": MLPGraphs(net.appearance_mlp, (net.fine_sky_dim, net.config.embedding_dim),
-                                                    capture_fn=spy)}
-        runs.append([trainer.train_step()["total"] for _ in range(6)])
-    assert calls == [(*canvas, 3)] * 6 and spy.replays == 6
     torch.testing.assert_close(torch.tensor(runs[0]), torch.tensor(runs[1]), rtol=1e-5, atol=1e-7)
 
 

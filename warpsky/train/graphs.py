@@ -505,19 +505,17 @@ class MLPGraphs:
     10k to 1M Gaussians captures about 13 times, and a call pads at most 41 % more rows. A new
     capture drops the graph before it and hands its memory pool back to the device
     (``torch.cuda.empty_cache``): graphs captured at each new count and kept took the method's
-    1,000-step run to 1,644 MB against 763 without them (H200, 2026-12-25 02:40 UTC).
-    ``capture_fn``: :class:`GraphedModule` (a stand-in lets the CPU tests follow the routing)."""
+    1,000-step run to 1,644 MB against 763 without them (H200, 2026-12-25 02:40 UTC)."""
 
     #: the smallest capacity, rows
     SMALLEST = 4096
 
-    def __init__(self, mlp: nn.Module, code_dims: tuple[int, int], warmup: int = 3,
-                 capture_fn: Callable = GraphedModule):
+    def __init__(self, mlp: nn.Module, code_dims: tuple[int, int], warmup: int = 3):
         if sum(code_dims) != mlp.image_in.in_features:
             raise ValueError(f"code_dims {code_dims} do not add up to the MLP's image code of "
                              f"{mlp.image_in.in_features}")
-        self.mlp, self.code_dims, self.warmup, self.capture_fn = mlp, code_dims, warmup, capture_fn
-        self._graph: Callable | None = None
+        self.mlp, self.code_dims, self.warmup = mlp, code_dims, warmup
+        self._graph: GraphedModule | None = None
         self.rows: int | None = None  # the graph's capacity
         self.captures = 0
 
@@ -553,7 +551,7 @@ class MLPGraphs:
             samples.append(torch.zeros(n, self.mlp.feature_dim, **like, requires_grad=True))
         samples += [torch.zeros(1, e, **like, requires_grad=True) for e in self.code_dims]
         rows = (0, 1) if self.mlp.feature_dim else (0,)
-        self._graph = self.capture_fn(_BakedDC(self.mlp), tuple(samples), self.warmup, rows=rows)
+        self._graph = GraphedModule(_BakedDC(self.mlp), tuple(samples), self.warmup, rows=rows)
         self.rows = n
         self.captures += 1
 
