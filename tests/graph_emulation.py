@@ -28,7 +28,7 @@ import contextlib
 
 import torch
 import warp as wp
-from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils._python_dispatch import TorchDispatchMode, _disable_current_modes
 from torch.utils._pytree import tree_leaves
 
 import warpsky.train.graphs as graphs
@@ -74,7 +74,9 @@ class EmulatedGraph:
         return None
 
     def replay(self) -> None:
-        with torch.no_grad():
+        """Run the capture's events again; dispatch modes outside (an op counter) see none of
+        them, as a CUDA graph's replay is one launch."""
+        with torch.no_grad(), _disable_current_modes():
             for kind, func, args, kwargs, out in self.events:
                 if kind == "launch":
                     func(*args, **kwargs)

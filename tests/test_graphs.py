@@ -449,7 +449,7 @@ def test_cuda_graphs_match_the_eager_modules_over_optimiser_steps(graph_device):
             opt.step()
             opt.zero_grad(set_to_none=True)
         for (name, a), b in zip(graphed_model.named_parameters(), eager_model.parameters()):
-            err = float((a - b).abs().max())
+            err = float((a.detach() - b.detach()).abs().max())
             assert err <= 1e-10, f"{name} after step {step}: max abs diff {err:.3g}"
 
 
@@ -470,6 +470,7 @@ def test_cuda_appearance_graph_matches_the_eager_forward_over_optimiser_steps(gr
     g = torch.Generator().manual_seed(2)
 
     def close(a, b, what):
+        a, b = a.detach(), b.detach()
         err = float((a - b).abs().max())
         assert err <= 1e-5 * (1 + float(b.abs().max())), f"{what}: max abs diff {err:.3g}"
 
