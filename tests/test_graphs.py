@@ -554,6 +554,53 @@ def test_graph_check_finds_a_replay_that_differs_from_its_module(graph_device):
         graphed.check(module, (x,))
 
 
+def test_an_output_the_loss_leaves_out_gets_a_zero_cotangent_once(graph_device):
+    """A graphed module of two outputs whose loss reads both at one step and one of them at the
+    next two: the parameters' gradients are the eager module's at each (the other output's
+    cotangent made zero, none of the last step's left), and the zero fill runs once, not at every
+    such step (no op of the replay's own backward but the copy of the cotangent given)."""
+    class Two(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = torch.nn.Linear(3, 4)
+
+        def forward(self, x):
+            y = self.lin(x)
+            return y.sin(), y * 2.0
+
+    torch.manual_seed(0)
+    module = Two().to(graph_device).double()
+    like = dict(device=graph_device, dtype=torch.float64)
+    graphed = GraphedModule(module, (torch.zeros(5, 3, **like),))
+    x = torch.rand(5, 3, **like)
+    w = [torch.randn(5, 4, **like) for _ in range(2)]
+    for step, both in enumerate((True, False, False)):
+        a, b = graphed(x)
+        loss = (a * w[0]).sum() + ((b * w[1]).sum() if both else 0.0)
+        ops = _OpNames()
+        with ops:
+            loss.backward()
+        ea, eb = module(x)
+        expected = torch.autograd.grad((ea * w[0]).sum() + ((eb * w[1]).sum() if both else 0.0),
+                                       list(module.parameters()))
+        for p, e in zip(module.parameters(), expected):
+            torch.testing.assert_close(p.grad, e, rtol=1e-12, atol=1e-12, msg=f"step {step}")
+            p.grad = None
+        assert ("aten.zero_.default" in ops.names) == (step == 1), (step, ops.names)
+
+
+class _OpNames(TorchDispatchMode):
+    """The names of the aten ops run under it."""
+
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.names.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
 def test_graphed_parameters_get_their_gradients_without_autograd_nodes(graph_device):
     """The graphed neural sky (GraphedModule): no parameter of it is an input of the replay's
     autograd graph (no AccumulateGrad node of one is reachable from the output), yet after the

@@ -126,6 +126,7 @@ class GraphedModule:
         self.grad_outputs_of = tuple(i for i, o in enumerate(outs) if o.requires_grad)
         self.row_outputs = frozenset(i for i, o in enumerate(outs) if rows and o.ndim and o.shape[0] == self.capacity)
         self.grad_outputs = tuple(torch.zeros_like(outs[i]) for i in self.grad_outputs_of)
+        self.zero_cotangents = set(self.grad_outputs_of)  # the outputs whose static cotangent is all zero
         with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool(), stream=side):
             grads = module_gradients([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs, len(self.params))
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
@@ -251,6 +252,7 @@ class _Replay(torch.autograd.Function):
         # new tensors on the static buffers, the row outputs' first n rows
         outs = tuple(o.detach()[:n] if i in graphed.row_outputs else o.detach() for i, o in enumerate(graphed.outputs))
         ctx.mark_non_differentiable(*(o for i, o in enumerate(outs) if i not in graphed.grad_outputs_of))
+        ctx.set_materialize_grads(False)  # an output the loss does not reach: None, not a zero fill a step
         return outs
 
     @staticmethod
@@ -260,8 +262,12 @@ class _Replay(torch.autograd.Function):
         n = ctx.rows
         for static, i in zip(graphed.grad_outputs, graphed.grad_outputs_of):
             if grads[i] is None:
-                static.zero_()
-            elif i in graphed.row_outputs:
+                if i not in graphed.zero_cotangents:  # zero already where the last call gave none
+                    static.zero_()
+                    graphed.zero_cotangents.add(i)
+                continue
+            graphed.zero_cotangents.discard(i)
+            if i in graphed.row_outputs:
                 static[:n].copy_(grads[i])
             elif static.data_ptr() != grads[i].data_ptr():
                 static.copy_(grads[i])
