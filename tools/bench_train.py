@@ -283,8 +283,9 @@ def profile_warpsky(trainer, clock: StageClock, steps: int) -> None:
 
 def warm_up(scene_dir: Path, kind: str, args, device: torch.device, steps: int = 3) -> None:
     """``steps`` steps of a throwaway trainer of ``kind`` (the method's when it is among
-    ``args.runs``, else the baseline's, which needs no masks): Warp compiles (or loads) every kernel the runs use,
-    the SSIM of gsplat's loop included, and cuBLAS / cuDNN start, outside the timed loops. With
+    ``args.runs``, else the baseline's, which needs no masks): Warp compiles (or loads) every
+    kernel the runs use, the SSIM of gsplat's loop included, and cuBLAS / cuDNN start, outside
+    the timed loops. With
     gsplat among the runs, one gsplat rasterization of the trainer's Gaussians too: gsplat builds
     its CUDA extension at first use (112 s on an H100 on 2026-12-21, which fell inside gsplat's
     timed loop and gave it 3.4 it/s instead of about 130)."""
