@@ -234,7 +234,8 @@ def test_graphed_gradients_come_in_their_parameters_layout():
     outs = [o for o in module(*inputs) if o.requires_grad]
     weights = tuple(torch.randn(o.shape) for o in outs)
     raw = torch.autograd.grad(outs, params, weights, retain_graph=True, allow_unused=True)
-    laid = module_gradients(outs, params, weights, len(params))
+    none, laid = module_gradients(outs, weights, [], tuple(params))
+    assert none == ()
     moved = [n for (n, p), g in zip(module.named_parameters(), raw) if g is not None and g.stride() != p.stride()]
     assert "fine_sky.features.0.weight" in moved
     assert len(laid) == len(params)

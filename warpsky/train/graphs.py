@@ -108,13 +108,13 @@ class GraphedModule:
             raise ValueError(f"the row inputs {rows} differ in their first size: "
                              f"{[tuple(samples[i].shape) for i in rows]}")
         self.grad_inputs = tuple(i for i, x in enumerate(self.inputs) if x.requires_grad)
-        wrt = [self.inputs[i] for i in self.grad_inputs] + list(self.params)
+        grad_inputs = [self.inputs[i] for i in self.grad_inputs]
         side = torch.cuda.Stream(self.inputs[0].device)
         side.wait_stream(torch.cuda.current_stream())
         with torch.cuda.stream(side):  # warm-ups off the capture (cuDNN's and cuBLAS's set-up)
             for _ in range(warmup):
                 outs = [o for o in _as_tuple(module(*self.inputs)) if o.requires_grad]
-                module_gradients(outs, wrt, tuple(torch.ones_like(o) for o in outs), len(self.params))
+                module_gradients(outs, tuple(torch.ones_like(o) for o in outs), grad_inputs, self.params)
         torch.cuda.current_stream().wait_stream(side)
         self.forward_graph, self.backward_graph = torch.cuda.CUDAGraph(), torch.cuda.CUDAGraph()
         # captured on the warm-ups' stream, which Warp's kernels (the lookup, the match, the TV)
@@ -128,11 +128,10 @@ class GraphedModule:
         self.grad_outputs = tuple(torch.zeros_like(outs[i]) for i in self.grad_outputs_of)
         self.zero_cotangents = set(self.grad_outputs_of)  # the outputs whose static cotangent is all zero
         with torch.cuda.graph(self.backward_graph, pool=self.forward_graph.pool(), stream=side):
-            grads = module_gradients([outs[i] for i in self.grad_outputs_of], wrt, self.grad_outputs, len(self.params))
+            self.input_grads, self.param_grads = module_gradients(
+                [outs[i] for i in self.grad_outputs_of], self.grad_outputs, grad_inputs, self.params)
         self.outputs = tuple(o.detach() for o in outs)  # the autograd graph of the capture is dropped
         self.anchor = _anchor(self.inputs[0].device)
-        self.input_grads = grads[:len(self.grad_inputs)]
-        self.param_grads = grads[len(self.grad_inputs):]
         with torch.no_grad():
             for i in self.row_inputs:
                 self.inputs[i].zero_()
@@ -209,21 +208,20 @@ class GraphedModule:
                 p.grad.add_(g)
 
 
-def module_gradients(outputs: list[torch.Tensor], wrt: list[torch.Tensor], grad_outputs: tuple[torch.Tensor, ...],
-                     params: int) -> tuple[torch.Tensor | None, ...]:
-    """``torch.autograd.grad(outputs, wrt, grad_outputs)`` (None for what they do not reach), the
-    last ``params`` of ``wrt`` being parameters whose gradients come back laid out as the
-    parameters are (their strides; a copy where autograd's differ): ``AccumulateGrad`` lays a
-    ``.grad`` out so, ``autograd.grad`` does not (a convolution's weight gradient can come
-    channels-last), and the fused Adam takes only gradients of their parameters' strides (the
-    appearance graph's fine sky encoder on an H200, 2026-12-25). Inside a backward graph's
-    capture the copies are part of the graph."""
-    grads = torch.autograd.grad(outputs, wrt, grad_outputs, allow_unused=True)
-    split = len(wrt) - params
-    laid = [g if g is None or g.stride() == p.stride() else
-            torch.empty_strided(p.shape, p.stride(), dtype=p.dtype, device=p.device).copy_(g)
-            for g, p in zip(grads[split:], wrt[split:])]
-    return (*grads[:split], *laid)
+def module_gradients(outputs: list[torch.Tensor], grad_outputs: tuple[torch.Tensor, ...], inputs: list[torch.Tensor],
+                     params: tuple[torch.Tensor, ...]) -> tuple[tuple, tuple]:
+    """(the gradients of ``inputs``, those of ``params``) of ``outputs`` with cotangents
+    ``grad_outputs`` (``torch.autograd.grad``; None for what they do not reach), the parameters'
+    laid out as the parameters are (their strides; a copy where autograd's differ):
+    ``AccumulateGrad`` lays a ``.grad`` out so, ``autograd.grad`` does not (a convolution's
+    weight gradient can come channels-last), and the fused Adam takes only gradients of their
+    parameters' strides (the appearance graph's fine sky encoder on an H200, 2026-12-25).
+    Inside a backward graph's capture the copies are part of the graph."""
+    grads = torch.autograd.grad(outputs, [*inputs, *params], grad_outputs, allow_unused=True)
+    laid = tuple(g if g is None or g.stride() == p.stride() else
+                 torch.empty_strided(p.shape, p.stride(), dtype=p.dtype, device=p.device).copy_(g)
+                 for g, p in zip(grads[len(inputs):], params))
+    return grads[:len(inputs)], laid
 
 
 @functools.cache
