@@ -37,17 +37,20 @@ _EMPTY = {torch.ops.aten.empty.memory_format, torch.ops.aten.empty_strided.defau
           torch.ops.aten.new_empty.default, torch.ops.aten.new_empty_strided.default}
 
 
-def _writes_an_argument(func) -> bool:
-    return any(a.alias_info is not None and a.alias_info.is_write for a in func._schema.arguments)
-
-
-def _views_an_argument(func) -> bool:
-    return any(r.alias_info is not None for r in func._schema.returns)
+def _replayed_as(func) -> str | None:
+    """How a replay runs the aten op ``func`` (module doc): "run" (it writes into an argument),
+    "copy" (its result copied into its recorded output) or None (not at all: an ``empty``, a
+    view of an argument, a change of a shape in place)."""
+    writes = any(a.alias_info is not None and a.alias_info.is_write for a in func._schema.arguments)
+    views = any(r.alias_info is not None for r in func._schema.returns)
+    if func in _EMPTY or torch.Tag.inplace_view in func.tags or (views and not writes):
+        return None
+    return "run" if writes else "copy"
 
 
 class _Recording(TorchDispatchMode):
-    """Appends each aten op run under it to ``events`` as (func, args, kwargs, [(output, size,
-    stride, storage offset)])."""
+    """Appends each aten op run under it that a replay runs to ``events``: ("run", func, args,
+    kwargs, None) or ("copy", func, args, kwargs, [(output, size, stride, storage offset)])."""
 
     def __init__(self, events: list):
         super().__init__()
@@ -56,9 +59,13 @@ class _Recording(TorchDispatchMode):
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         out = func(*args, **kwargs)
-        # each output with its geometry now: a later op may change its shape in place (squeeze_)
-        geometry = [(t, t.size(), t.stride(), t.storage_offset()) for t in tree_leaves(out) if isinstance(t, torch.Tensor)]
-        self.events.append(("op", func, args, kwargs, geometry))
+        how = _replayed_as(func)
+        if how == "copy":  # each output with its geometry now: a later op may change it in place (squeeze_)
+            geometry = [(t, t.size(), t.stride(), t.storage_offset()) for t in tree_leaves(out)
+                        if isinstance(t, torch.Tensor)]
+            self.events.append(("copy", func, args, kwargs, geometry))
+        elif how == "run":
+            self.events.append(("run", func, args, kwargs, None))
         return out
 
 
@@ -77,18 +84,13 @@ class EmulatedGraph:
         """Run the capture's events again; dispatch modes outside (an op counter) see none of
         them, as a CUDA graph's replay is one launch."""
         with torch.no_grad(), _disable_current_modes():
-            for kind, func, args, kwargs, out in self.events:
-                if kind == "launch":
+            for how, func, args, kwargs, geometry in self.events:
+                if how == "run":
                     func(*args, **kwargs)
-                elif (func in _EMPTY or torch.Tag.inplace_view in func.tags
-                      or (_views_an_argument(func) and not _writes_an_argument(func))):
                     continue
-                elif _writes_an_argument(func):
-                    func(*args, **kwargs)
-                else:
-                    fresh = [t for t in tree_leaves(func(*args, **kwargs)) if isinstance(t, torch.Tensor)]
-                    for (recorded, size, stride, offset), value in zip(out, fresh, strict=True):
-                        recorded.as_strided(size, stride, offset).copy_(value)
+                fresh = [t for t in tree_leaves(func(*args, **kwargs)) if isinstance(t, torch.Tensor)]
+                for (recorded, size, stride, offset), value in zip(geometry, fresh, strict=True):
+                    recorded.as_strided(size, stride, offset).copy_(value)
         self.replays += 1
 
 
@@ -109,7 +111,7 @@ def _capture(graph: EmulatedGraph, pool=None, stream=None):
     launch = wp.launch
 
     def recorded_launch(*args, **kwargs):
-        graph.events.append(("launch", launch, args, kwargs, None))
+        graph.events.append(("run", launch, args, kwargs, None))
         return launch(*args, **kwargs)
 
     wp.launch = recorded_launch
