@@ -11,12 +11,16 @@ f' L^2 + i L + j of the face texel that each padded position of each face copies
 0..L) and the vertical ones ``(p[r, s], p[r+1, s])`` of its columns (r in 0..L, s in 1..L):
 every pair inside the face and every pair across its four edges, none along the border itself.
 
-The forward writes one partial sum of squared differences a ring row (no atomics, accumulated
-in float64); the backward is one thread a face row, which gathers for each texel the derivative
-at each ring position that copies it (its own, and the borders of its neighbours' rings: an
-inverse of the border-source table), each over its up to four pairs; no atomics, so the same
-bits on every device. Straight from the definition, so both are checked against a float64 torch twin on the
-rings (warpsky.ops.tv).
+A thread of either kernel takes a run of ``span`` columns of one row of one ring: the whole row on
+the CPU, whose single-threaded kernels pay per thread (a thread a texel cost it several times
+more), one column on CUDA, where a thread a row left the card nearly idle (about 12,300 threads
+for the default sky: 0.27 ms forward and 0.55 ms backward a step on an H200, 2026-12-25). The
+forward writes one partial sum of squared differences a run (no atomics, accumulated in float64);
+the backward gathers for each texel of its run the derivative at each ring position that copies it
+(its own, and the borders of its neighbours' rings: an inverse of the border-source table), each
+over its up to four pairs; no atomics, so the same bits on every device and for every span.
+Straight from the definition, so both are checked against a float64 torch twin on the rings
+(warpsky.ops.tv).
 """
 
 import warp as wp
@@ -41,19 +45,20 @@ def ring_texel(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), base:
 
 
 @wp.kernel
-def cube_tv_rows(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), scale: wp.float64,
-                 partial: wp.array2d(dtype=float)):
-    """``partial[m, r]`` [M, L+1] = ``scale`` times the squared differences of ring m's pairs
-    that start on row r: the horizontal ones of that row (r >= 1) and the vertical ones down to
-    row r + 1. Launch over (M = B 6 C, L + 1)."""
-    m, r = wp.tid()
+def cube_tv_rows(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), scale: wp.float64, span: int,
+                 partial: wp.array3d(dtype=float)):
+    """``partial[m, r, k]`` [M, L+1, K] = ``scale`` times the squared differences of ring m's
+    pairs that start on row r in columns k span .. (k+1) span - 1 (those below L+1): the
+    horizontal ones of that row (r >= 1) and the vertical ones down to row r + 1. Launch over
+    (M = B 6 C, L + 1, K = ceil((L+1) / span))."""
+    m, r, k = wp.tid()
     n = cube.shape[2] + 2
     C = cube.shape[1]
     base = (m / (6 * C)) * 6  # ring m = (image, channel, face)
     f = m % 6
     c = (m / 6) % C
     total = wp.float64(0.0)
-    for s in range(n - 1):
+    for s in range(k * span, wp.min((k + 1) * span, n - 1)):
         p = ring_texel(cube, source, base, f, c, r, s)
         if r >= 1:
             h = ring_texel(cube, source, base, f, c, r, s + 1) - p
@@ -61,7 +66,7 @@ def cube_tv_rows(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), sca
         if s >= 1:
             v = ring_texel(cube, source, base, f, c, r + 1, s) - p
             total += wp.float64(v * v)
-    partial[m, r] = float(total * scale)
+    partial[m, r, k] = float(total * scale)
 
 
 @wp.func
@@ -87,15 +92,15 @@ def ring_grad(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), base: 
 
 @wp.kernel
 def cube_tv_backward(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), copies: wp.array2d(dtype=int),
-                     scale: float, upstream: wp.array(dtype=float), grad: wp.array4d(dtype=float)):
+                     scale: float, span: int, upstream: wp.array(dtype=float), grad: wp.array4d(dtype=float)):
     """``grad`` [B 6, C, L, L] = ``scale upstream[0]`` times d (sum of the squared differences
     of every TV pair) / d cube, texel (i, j) of ring m from the texel's own position in
     its face's ring, plus the border positions of the neighbouring faces' rings that copy it,
     ``copies`` [6 L^2, K] (flat padded positions f' (L+2)^2 + a (L+2) + b, -1 past the last; at
     most 2 a texel for L > 1, 4 for L = 1). No atomics: each texel is written once. Launch
-    over (M = B 6 C, L): a thread a face row (a thread a texel cost the CPU's single-threaded
-    kernels several times more, in per-thread overhead)."""
-    m, i = wp.tid()
+    over (M = B 6 C, L, K = ceil(L / span)): thread (m, i, k) takes columns k span ..
+    (k+1) span - 1 (those below L) of face row i."""
+    m, i, k = wp.tid()
     L = cube.shape[2]
     C = cube.shape[1]
     n = L + 2
@@ -103,7 +108,7 @@ def cube_tv_backward(cube: wp.array4d(dtype=float), source: wp.array(dtype=int),
     f = m % 6
     c = (m / 6) % C
     factor = 2.0 * scale * upstream[0]
-    for j in range(L):
+    for j in range(k * span, wp.min((k + 1) * span, L)):
         g = ring_grad(cube, source, base, f, c, i + 1, j + 1)
         t = (f * L + i) * L + j
         for k in range(copies.shape[1]):

@@ -5,6 +5,7 @@ twin against finite differences."""
 import pytest
 import torch
 
+from warpsky.ops import tv
 from warpsky.ops.cubemap import padded_rings
 from warpsky.ops.tv import cube_tv, ring_tv_torch
 
@@ -53,6 +54,28 @@ def test_warp_matches_the_float64_twin(device, shape, scale):
     assert grad.shape == shape
     torch.testing.assert_close(got.double().cpu(), want, rtol=1e-5, atol=0.0)
     torch.testing.assert_close(grad.double().cpu(), want_grad, rtol=1e-5, atol=1e-6 * want_grad.abs().max().item())
+
+
+@pytest.mark.parametrize("span", [1, 3, 4])
+def test_every_span_of_columns_gives_the_twins_value_and_the_same_gradient(device, monkeypatch, span):
+    """A thread taking ``span`` columns (1: CUDA's choice; 3: runs that end past the row; 4: a
+    divisor of the face) in place of the device's choice: the twin's value to float32 rounding,
+    and the gradient of the device's choice bit for bit (each texel's sum is the same
+    whatever the thread that makes it)."""
+    g = torch.Generator().manual_seed(11)
+    cube = torch.rand(6, 2, 8, 8, generator=g, dtype=torch.float64)
+    c32 = cube.float().to(device).requires_grad_(True)
+    (default_grad,) = torch.autograd.grad(cube_tv(c32, 0.5), c32)
+    monkeypatch.setattr(tv, "columns_per_thread", lambda device, columns: span)
+    got = cube_tv(c32, 0.5)
+    (grad,) = torch.autograd.grad(got, c32)
+    torch.testing.assert_close(got.double().cpu(), _twin(cube) * 0.5, rtol=1e-5, atol=0.0)
+    torch.testing.assert_close(grad, default_grad, rtol=0, atol=0)
+
+
+def test_the_cpu_takes_a_row_a_thread_and_cuda_a_texel():
+    assert tv.columns_per_thread(torch.device("cpu"), 257) == 257
+    assert tv.columns_per_thread(torch.device("cuda", 0), 257) == 1
 
 
 def test_warp_reads_a_strided_cubemap_as_its_values(device):

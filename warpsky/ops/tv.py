@@ -4,7 +4,8 @@ edges (differentiable), and its torch twin: the TV term of the sky-aware loss
 
 * :func:`cube_tv` runs the Warp kernels (``warpsky.kernels.tv``) on the cubemap's device,
   reading the padded faces' border straight from the cubemap: one launch and one sum forward,
-  one launch backward (no atomics), exact in float32. It replaced a gather of the padded
+  one launch backward (no atomics), exact in float32; a thread takes a row on the CPU, a texel
+  on CUDA (:func:`columns_per_thread`). It replaced a gather of the padded
   faces (a copy into face-major order, an index_select, and their backward: zeros, an
   index_add and a copy) before kernels on the gathered rings; before those, a 2 x 2
   convolution, which cuDNN ran in TF32 on CUDA (10 mantissa bits before the difference of two
@@ -49,15 +50,24 @@ def _tables(L: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     return source.to(torch.int32), copies.to(torch.int32)
 
 
+def columns_per_thread(device: torch.device, columns: int) -> int:
+    """Columns of a row that one thread of the TV kernels takes (``warpsky.kernels.tv``): the
+    whole row of ``columns`` on the CPU (its kernels pay per thread), one on CUDA (a thread a
+    row there left the card nearly idle: 0.82 ms a method step for the default sky on an H200,
+    2026-12-25)."""
+    return columns if device.type == "cpu" else 1
+
+
 class _CubeTV(torch.autograd.Function):
     @staticmethod
     def forward(ctx, faces: torch.Tensor, scale: float) -> torch.Tensor:
         faces = faces.detach().contiguous()  # [B 6, C, L, L]
         m, L = faces.shape[0] * faces.shape[1], faces.shape[-1]
         source, copies = _tables(L, faces.device)
-        partial = torch.empty(m, L + 1, dtype=torch.float32, device=faces.device)
+        span = columns_per_thread(faces.device, L + 1)
+        partial = torch.empty(m, L + 1, -(-(L + 1) // span), dtype=torch.float32, device=faces.device)
         with on_stream(faces.device):
-            wp.launch(cube_tv_rows, dim=(m, L + 1), inputs=[to_warp(faces), to_warp(source), float(scale)],
+            wp.launch(cube_tv_rows, dim=partial.shape, inputs=[to_warp(faces), to_warp(source), float(scale), span],
                       outputs=[to_warp(partial)], device=warp_device(faces.device))
         ctx.save_for_backward(faces, source, copies)
         ctx.scale = float(scale)
@@ -69,9 +79,10 @@ class _CubeTV(torch.autograd.Function):
         faces, source, copies = ctx.saved_tensors
         grad = torch.empty_like(faces)  # every texel written once
         L = faces.shape[-1]
+        span = columns_per_thread(faces.device, L)
         with on_stream(faces.device):
-            wp.launch(cube_tv_backward, dim=(faces.shape[0] * faces.shape[1], L),
-                      inputs=[to_warp(faces), to_warp(source), to_warp(copies), ctx.scale,
+            wp.launch(cube_tv_backward, dim=(faces.shape[0] * faces.shape[1], L, -(-L // span)),
+                      inputs=[to_warp(faces), to_warp(source), to_warp(copies), ctx.scale, span,
                               to_warp(grad_out.float().reshape(1))],
                       outputs=[to_warp(grad)], device=warp_device(faces.device))
         return grad, None
