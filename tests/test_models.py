@@ -183,17 +183,19 @@ def test_no_implicit_cubemap_uses_directions():
 
 
 @pytest.mark.parametrize("implicit", [True, False])
-def test_neural_sky_is_its_1x1_convolutions(implicit):
+@pytest.mark.parametrize("images", [1, 2])
+def test_neural_sky_is_its_1x1_convolutions(implicit, images):
     """The neural sky's texel-major matrix products are its layers as 1x1 convolutions over the
-    cubemap (float64, two images), in value and in every parameter's gradient."""
+    cubemap (float64; one image, whose l_s term joins the first layer's bias, and two), in value
+    and in every parameter's gradient."""
     torch.manual_seed(0)
     sky = NeuralSky(embedding_dim=5, channels=3, size=6, hidden=7, implicit_cubemap=implicit).double()
-    l_s = torch.randn(2, 5, dtype=torch.float64, requires_grad=True)
-    weights = torch.randn(2, 6, 3, 6, 6, dtype=torch.float64)
+    l_s = torch.randn(images, 5, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(images, 6, 3, 6, 6, dtype=torch.float64)
 
     def as_convolutions():
         texel = sky.texel_in(sky.texel_inputs()).unsqueeze(0) + sky.embedding_in(l_s)[:, None, :, None, None]
-        return sky.body(texel.reshape(12, -1, 6, 6)).reshape(2, 6, 3, 6, 6)
+        return sky.body(texel.reshape(6 * images, -1, 6, 6)).reshape(images, 6, 3, 6, 6)
 
     grads = []
     for f in (sky, as_convolutions):
@@ -203,7 +205,7 @@ def test_neural_sky_is_its_1x1_convolutions(implicit):
         (out * weights).sum().backward()
         grads.append((out.detach(), l_s.grad.clone(), {n: p.grad.clone() for n, p in sky.named_parameters()}))
     (out, g_l, g_p), (ref, ref_l, ref_p) = grads
-    assert out.shape == (2, 6, 3, 6, 6)
+    assert out.shape == (images, 6, 3, 6, 6)
     torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-14)
     torch.testing.assert_close(g_l, ref_l, rtol=1e-12, atol=1e-14)
     assert g_p.keys() == ref_p.keys()

@@ -27,7 +27,10 @@ class NeuralSky(nn.Module):
     are the state dict's) and computed as matrix products over the texels in texel-major order,
     [6 L L, channels]: the same arithmetic, without the convolutions' layout conversions (cuDNN's
     NCHW to NHWC and back around each) and about 1.8x faster forward and backward on the CPU. The
-    l_s part of the first layer is one matrix-vector product per image, broadcast over texels.
+    l_s part of the first layer is one matrix-vector product per image, broadcast over texels;
+    for one image, as training takes them, it joins the first layer's bias, which spares a pass
+    over the [6 L L, hidden] activations each way (an add forward, a sum backward: 100 MB each
+    for the default sky).
     """
 
     def __init__(
@@ -71,9 +74,13 @@ class NeuralSky(nn.Module):
         b, L = l_s.shape[0], self.size
         inputs = self.texel_inputs()
         texels = inputs.permute(0, 2, 3, 1).reshape(-1, inputs.shape[1])  # [6 L L, D]
-        h = _pointwise(self.texel_in, texels).unsqueeze(0)  # [1, 6 L L, H], shared by all images
-        if self.embedding_in is not None:
-            h = h + self.embedding_in(l_s)[:, None, :]  # [B, 6 L L, H]
+        if self.embedding_in is not None and b == 1:  # one image (training): l_s's term is a bias
+            bias = self.texel_in.bias + self.embedding_in(l_s)[0]
+            h = F.linear(texels, self.texel_in.weight.flatten(1), bias).unsqueeze(0)  # [1, 6 L L, H]
+        else:
+            h = _pointwise(self.texel_in, texels).unsqueeze(0)  # [1, 6 L L, H], shared by all images
+            if self.embedding_in is not None:
+                h = h + self.embedding_in(l_s)[:, None, :]  # [B, 6 L L, H]
         for layer in self.body:
             h = _pointwise(layer, h) if isinstance(layer, nn.Conv2d) else layer(h)
         return h.expand(b, -1, 3).reshape(b, 6, L, L, 3).permute(0, 1, 4, 2, 3)  # [B, 6, 3, L, L]
