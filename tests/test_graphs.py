@@ -20,7 +20,8 @@ from warpsky.run_folder import open_scene
 from warpsky.models.appearance import AppearanceMLP
 from warpsky.models.appearance import bake_dc
 from warpsky.train.graphs import (GraphedModule, MLPGraphs, _AppearanceCall, _BakedDC, _EncodersCall,
-                                  _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts, module_gradients)
+                                  _PaddedAppearance, _PaddedEncoders, _SkyOfEncoders, capture_parts, module_gradients,
+                                  spread_directions)
 from warpsky.train.loop import Trainer
 
 CUDA = torch.cuda.is_available()
@@ -123,6 +124,19 @@ def test_padded_appearance_gives_the_eager_values_and_gradients(dtype):
             torch.testing.assert_close(padded_grads[n], grad, rtol=1e-4, atol=1e-6, msg=f"{shape} {columns} {n}")
     # one call a photo, on inputs of the fixed sizes
     assert calls == [[(2, 3, 64, 64), (2,), (70, 95, 3), (70, 95, 3), (70, 95)]] * len(PHOTOS)
+
+
+def test_rays_past_a_view_look_along_distinct_unit_directions():
+    """The canvas past a view (its zero rays) looks along spread_directions: finite unit
+    vectors, no two alike, so that the lookup's backward spreads those pixels' (zero) adds over
+    the cubemap instead of piling them onto the four texels of one direction."""
+    d = spread_directions(30, 40, torch.device("cpu"), torch.float32)
+    assert d.shape == (30, 40, 3) and bool(torch.isfinite(d).all())
+    torch.testing.assert_close(d.norm(dim=-1), torch.ones(30, 40), rtol=0, atol=1e-5)
+    flat = d.reshape(-1, 3)
+    gaps = torch.cdist(flat, flat) + 10.0 * torch.eye(flat.shape[0])
+    assert float(gaps.min()) > 0.02  # 1,200 points: about 0.1 apart on the unit sphere
+    assert float(flat[:, 2].max()) > 0.99 and float(flat[:, 2].min()) < -0.99  # pole to pole
 
 
 def test_padded_appearance_refuses_a_view_larger_than_its_canvas():

@@ -100,6 +100,7 @@ class GraphedModule:
 
     def __init__(self, module: nn.Module, samples: tuple[torch.Tensor, ...], warmup: int = 3,
                  rows: tuple[int, ...] = ()):
+        self.module = module  # kept: the graphs read any tensor it made and holds (a constant of its forward)
         self.params = tuple(p for p in module.parameters() if p.requires_grad)
         self.inputs = tuple(s.detach().clone().requires_grad_(s.requires_grad) for s in samples)
         self.row_inputs = frozenset(rows)
@@ -350,29 +351,50 @@ class _PaddedAppearance(nn.Module):
     [1, 6, 3, L, L], gain [1, 3] (no gradient), level error [1], the sky seen along the rays,
     gain applied, [Hc, Wc, 3], l_sf), the values of :meth:`SkyAwareModel.forward
     <warpsky.models.SkyAwareModel.forward>` to float rounding: the match's sums run over the
-    canvas, whose mask is zero past the photo's pixels, and a zero ray looks along +z (finite,
-    for pixels nobody reads). With ``tv``, the TV loss of the neural sky's implicit cubemap
-    (:func:`warpsky.losses.total_variation`, []) after them: a term of the step's loss that
-    depends on the parameters only."""
+    canvas, whose mask is zero past the photo's pixels, and a zero ray looks along a direction
+    of its own (:func:`spread_directions`; finite, for pixels nobody reads). With ``tv``, the
+    TV loss of the neural sky's implicit cubemap (:func:`warpsky.losses.total_variation`, [])
+    after them: a term of the step's loss that depends on the parameters only."""
 
     def __init__(self, networks: SkyAwareModel, tv: bool = False):
         super().__init__()
         self.encoders = _PaddedEncoders(networks.sky_encoder, networks.building_encoder, networks.sky)
         self.fine_sky = networks.fine_sky
         self.tv = tv
+        self.spread: torch.Tensor | None = None  # the canvas' directions for zero rays (forward)
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor, rays: torch.Tensor, photo: torch.Tensor,
                 sky_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
         l_s, l_b, raw = self.encoders(x, valid)
-        # +z for a zero ray, in device ops only (a tensor filled from the host, even a scalar's
-        # setitem, is a copy from pageable memory, which a capture refuses)
-        rays = rays + F.pad((rays == 0).all(dim=-1, keepdim=True).to(rays.dtype), (2, 0))
+        # a zero ray (the canvas past the view) looks along a direction of its own: finite, and
+        # not one direction for all, whose four texels the lookup's backward would add every
+        # such pixel's (zero) gradient into, atomically (a third of the canvas for a landscape
+        # view in the canvas of a collection with portrait photos too)
+        spread = self.spread
+        if spread is None or spread.shape[:2] != rays.shape[:2] or (spread.device, spread.dtype) != (rays.device,
+                                                                                                   rays.dtype):
+            # made at the first (eager) warm-up, a constant of the capture (a GraphedModule keeps
+            # its module, so this tensor lives as long as the graphs that read it)
+            spread = self.spread = spread_directions(*rays.shape[:2], rays.device, rays.dtype)
+        rays = torch.where((rays == 0).all(dim=-1, keepdim=True), spread, rays)
         seen = cubemap_lookup(rays.reshape(-1, 3).float(), raw[0].float(), validate=False).reshape(rays.shape)
         gain, level = sky_match(photo[None], seen[None], sky_mask[None])
         cubemap = raw * gain[:, None, :, None, None].to(raw.dtype)
         l_sf = self.fine_sky(l_s, cubemap) if self.fine_sky is not None else l_s
         out = (l_s, l_b, cubemap, gain, level, seen * gain[0], l_sf)
         return (*out, total_variation(self.encoders.sky.implicit)) if self.tv else out
+
+
+def spread_directions(height: int, width: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """[height, width, 3] unit directions spread over the sphere (a golden-angle spiral in
+    row-major order), made with device ops only: the directions of :class:`_PaddedAppearance`'s
+    rays past a view."""
+    n = height * width
+    i = torch.arange(n, device=device, dtype=dtype)
+    z = 1.0 - (2.0 * i + 1.0) / n
+    r = (1.0 - z * z).clamp_min(0.0).sqrt()
+    phi = i * (math.pi * (3.0 - math.sqrt(5.0)))  # the golden angle [rad]
+    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], dim=-1).reshape(height, width, 3)
 
 
 class _AppearanceCall:
