@@ -1,6 +1,6 @@
 """tools/bench_train.py's probe of gsplat's opacity reset (gsplat 1.5.3's DefaultStrategy never
-runs it; the benchmark's gsplat loop then applies it), and its report of a call where a run
-failed."""
+runs it; the benchmark's gsplat loop then applies it), its report of a call where a run
+failed, and its host profile's callers."""
 
 import importlib.util
 import math
@@ -88,3 +88,24 @@ def test_a_failed_run_leaves_the_others_and_is_reported():
 
     with pytest.raises(KeyError):
         bench_train.run_each(["baseline"], broken)
+
+
+def _hot_inner(n: int) -> int:
+    return sum(i * i for i in range(n))
+
+
+def _hot_outer() -> int:
+    return _hot_inner(20_000)
+
+
+def test_host_profile_names_who_calls_the_functions_with_most_own_time():
+    """The cProfile part of --host-profile on the CPU: the own-time table, then the callers of
+    its first entries (here _hot_inner's generator, called by ``sum``, called by _hot_inner)."""
+    import torch
+
+    text = bench_train.host_profile(_hot_outer, 3, torch.device("cpu"), top=5, callers=2)
+    assert "Ordered by: internal time" in text and "was called by" in text
+    callers = text[text.index("was called by"):]
+    assert "_hot_inner" in callers and "<genexpr>" in callers
+    assert "builtins.sum" in callers
+    assert text.index("List reduced from") < text.index("was called by")  # after the own-time table

@@ -29,7 +29,8 @@ make those steps slower than the timed ones; read the shares, not the sums). Tho
 the run, past the scaled schedule's ``refine_stop``: their densification stage holds no refine,
 which the timed run's column does. Each warpsky run's line names the CUDA graphs its trainer
 runs (``Trainer.graphs``; none on the CPU, or where a capture failed). ``--host-profile N`` then runs N more
-steps under cProfile (the Python functions with the most time of their own) and N under
+steps under cProfile (the Python functions with the most time of their own, and who calls the
+first five of them) and N under
 torch.profiler (the torch ops by host time, and the device time per step), and on CUDA one step with
 torch's sync debug mode, which lists where a step waits for the device: where the host time of a
 step goes, which the per-stage table cannot split. ``--eval`` scores each run's Gaussians on the
@@ -147,9 +148,10 @@ class HostTimer:
         return timed
 
 
-def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
-    """Tables of ``steps`` calls of ``step()``: cProfile's functions by own time and warpsky's by
-    cumulative time, then the torch ops by host time and the device time per step
+def host_profile(step, steps: int, device: torch.device, top: int = 25, callers: int = 5) -> str:
+    """Tables of ``steps`` calls of ``step()``: cProfile's functions by own time, the callers of
+    the ``callers`` first of them, and warpsky's by cumulative time, then the torch ops by host
+    time and the device time per step
     (torch.profiler); on CUDA then one more call with torch's sync debug mode on, which lists
     where that step waited for the device."""
     import cProfile
@@ -168,6 +170,7 @@ def host_profile(step, steps: int, device: torch.device, top: int = 25) -> str:
     prof.disable()
     stats = pstats.Stats(prof, stream=out)
     stats.sort_stats("tottime").print_stats(top)
+    stats.print_callers(callers)  # who calls the few with the most time of their own (autograd's, torch's)
     stats.sort_stats("cumulative").print_stats("warpsky", top)  # which of our functions hold the host time
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
     with profile(activities=activities) as tp:
