@@ -47,18 +47,18 @@ def ring_texel(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), base:
 @wp.kernel
 def cube_tv_rows(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), scale: wp.float64, span: int,
                  partial: wp.array3d(dtype=float)):
-    """``partial[m, r, k]`` [M, L+1, K] = ``scale`` times the squared differences of ring m's
-    pairs that start on row r in columns k span .. (k+1) span - 1 (those below L+1): the
+    """``partial[m, r, run]`` [M, L+1, R] = ``scale`` times the squared differences of ring m's
+    pairs that start on row r in columns run span .. (run+1) span - 1 (those below L+1): the
     horizontal ones of that row (r >= 1) and the vertical ones down to row r + 1. Launch over
-    (M = B 6 C, L + 1, K = ceil((L+1) / span))."""
-    m, r, k = wp.tid()
+    (M = B 6 C, L + 1, R = ceil((L+1) / span))."""
+    m, r, run = wp.tid()
     n = cube.shape[2] + 2
     C = cube.shape[1]
     base = (m / (6 * C)) * 6  # ring m = (image, channel, face)
     f = m % 6
     c = (m / 6) % C
     total = wp.float64(0.0)
-    for s in range(k * span, wp.min((k + 1) * span, n - 1)):
+    for s in range(run * span, wp.min((run + 1) * span, n - 1)):
         p = ring_texel(cube, source, base, f, c, r, s)
         if r >= 1:
             h = ring_texel(cube, source, base, f, c, r, s + 1) - p
@@ -66,7 +66,7 @@ def cube_tv_rows(cube: wp.array4d(dtype=float), source: wp.array(dtype=int), sca
         if s >= 1:
             v = ring_texel(cube, source, base, f, c, r + 1, s) - p
             total += wp.float64(v * v)
-    partial[m, r, k] = float(total * scale)
+    partial[m, r, run] = float(total * scale)
 
 
 @wp.func
@@ -98,9 +98,9 @@ def cube_tv_backward(cube: wp.array4d(dtype=float), source: wp.array(dtype=int),
     its face's ring, plus the border positions of the neighbouring faces' rings that copy it,
     ``copies`` [6 L^2, K] (flat padded positions f' (L+2)^2 + a (L+2) + b, -1 past the last; at
     most 2 a texel for L > 1, 4 for L = 1). No atomics: each texel is written once. Launch
-    over (M = B 6 C, L, K = ceil(L / span)): thread (m, i, k) takes columns k span ..
-    (k+1) span - 1 (those below L) of face row i."""
-    m, i, k = wp.tid()
+    over (M = B 6 C, L, R = ceil(L / span)): thread (m, i, run) takes columns run span ..
+    (run+1) span - 1 (those below L) of face row i."""
+    m, i, run = wp.tid()
     L = cube.shape[2]
     C = cube.shape[1]
     n = L + 2
@@ -108,7 +108,7 @@ def cube_tv_backward(cube: wp.array4d(dtype=float), source: wp.array(dtype=int),
     f = m % 6
     c = (m / 6) % C
     factor = 2.0 * scale * upstream[0]
-    for j in range(k * span, wp.min((k + 1) * span, L)):
+    for j in range(run * span, wp.min((run + 1) * span, L)):
         g = ring_grad(cube, source, base, f, c, i + 1, j + 1)
         t = (f * L + i) * L + j
         for k in range(copies.shape[1]):
