@@ -371,8 +371,7 @@ class _PaddedAppearance(nn.Module):
         # such pixel's (zero) gradient into, atomically (a third of the canvas for a landscape
         # view in the canvas of a collection with portrait photos too)
         spread = self.spread
-        if spread is None or spread.shape[:2] != rays.shape[:2] or (spread.device, spread.dtype) != (rays.device,
-                                                                                                   rays.dtype):
+        if spread is None or (spread.shape, spread.device, spread.dtype) != (rays.shape, rays.device, rays.dtype):
             # made at the first (eager) warm-up, a constant of the capture (a GraphedModule keeps
             # its module, so this tensor lives as long as the graphs that read it)
             spread = self.spread = spread_directions(*rays.shape[:2], rays.device, rays.dtype)
